@@ -27,6 +27,7 @@ commands its speed directly, so its barrier is h >= 0 itself: a speed interval.
 from __future__ import annotations
 
 import math
+from itertools import chain
 from typing import TYPE_CHECKING
 
 from agents.interface import Body, Knowledge
@@ -65,14 +66,12 @@ def recall(near: Near, body: Body, k: Knowledge, centres: list[Point]) -> Near:
     remembered point a ray of this tick passes freely (within CELL) is erased: it was a
     body that moved.
     """
-    reach2 = NEAR * NEAR
-    fresh = [(x, y) for x, y in k.obstacle_points if (x - k.x) ** 2 + (y - k.y) ** 2 <= reach2]
+    reach2, x0, y0 = NEAR * NEAR, k.x, k.y
+    fresh = [(x, y) for x, y in k.obstacle_points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
     if not near and not fresh:
         return near  # nothing near, as before: the same (empty) memory
     if fresh and centres:
-        around = (NEAR + 2.0 * body.radius) ** 2
-        close = [(cx, cy) for cx, cy in centres if (cx - k.x) ** 2 + (cy - k.y) ** 2 <= around]
-        fresh = list(unexplained_points(fresh, close, body.radius))
+        fresh = list(unexplained_points(fresh, centres, body.radius))
     out: Near = {}
     oldest = k.tick - NEAR_S / body.dt
     for x, y in fresh:
@@ -119,14 +118,14 @@ def barrier(dx: float, dy: float, wx: float, wy: float, margin: float, a: float,
     return dx / d, dy / d, b
 
 
-def binding_reach(w: float, margin: float, a: float, rate: float, share: float, limit: float) -> float:
+def binding_reach(w: float, margin: float, a: float, rate: float, slack: float) -> float:
     """The squared distance beyond which a barrier cannot bind (b <= -limit whatever the
-    bearing) for a relative speed of at most w; w = 0 for an offset that is not closing.
+    bearing) for a relative speed of at most w, w = 0 for an offset that is not closing;
+    slack = limit / (rate share).
 
     Not closing (d' >= 0), b <= -share rate s, so s >= limit / (rate share) is enough;
     closing, b <= share (-rate (s - w) + a w / s), which is <= -limit once
     s >= w + limit / (rate share) + sqrt(a w / rate). With s^2 = 2 a (d - margin)."""
-    slack = limit / (rate * share)
     far = margin + ((w + slack) ** 2 + a * w / rate) / a if w > 0.0 else margin + slack * slack / (2.0 * a)
     return far * far
 
@@ -143,27 +142,28 @@ def accel_constraints(
     pair = reach + body.radius
     x, y, vx, vy = k.x, k.y, k.vx, k.vy
     out = []
-    closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, 1.0, limit)
-    receding2 = binding_reach(0.0, reach, brake, rate, 1.0, limit)
-    for ox, oy in sensed(k, near):
+    slack = limit / rate
+    closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
+    receding2 = binding_reach(0.0, reach, brake, rate, slack)
+    for ox, oy in chain(k.obstacle_points, (p[:2] for p in near.values() if p[2] != k.tick)):
         dx, dy = x - ox, y - oy
         d2 = dx * dx + dy * dy
         if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
             c = barrier(dx, dy, vx, vy, reach, brake, rate, 1.0)
             if c[2] >= -limit:
                 out.append(c)
-    receding2 = binding_reach(0.0, pair, 2.0 * brake, rate, 0.5, limit)
+    pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
+    receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
     for (ox, oy), nb in zip(centres, k.neighbours):
         dx, dy, wx, wy = x - ox, y - oy, vx - nb.vx, vy - nb.vy
         d2 = dx * dx + dy * dy
+        if d2 >= receding2 and (
+            dx * wx + dy * wy >= 0.0 or d2 >= binding_reach(abs(wx) + abs(wy), pair, pair_brake, rate, slack)
+        ):
+            continue  # beyond reach (|w| is at most its L1 norm), receding or closing
         if d2 <= EPS * EPS:
             continue
-        if dx * wx + dy * wy >= 0.0:
-            if d2 >= receding2:
-                continue
-        elif d2 >= binding_reach(abs(wx) + abs(wy), pair, 2.0 * brake, rate, 0.5, limit):  # |w| <= its L1 norm
-            continue
-        c = barrier(dx, dy, wx, wy, pair, 2.0 * brake, rate, 0.5)
+        c = barrier(dx, dy, wx, wy, pair, pair_brake, rate, 0.5)
         if c[2] >= -limit:
             out.append(c)
     return out

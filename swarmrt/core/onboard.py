@@ -47,7 +47,14 @@ def unexplained_points(points, centres, radius: float) -> tuple[tuple[float, flo
     if not centres or not points:
         return tuple(points)
     reach2 = (radius + max(BODY_MATCH * radius, 0.02)) ** 2
-    return tuple((px, py) for px, py in points if all((px - cx) ** 2 + (py - cy) ** 2 > reach2 for cx, cy in centres))
+    out = []
+    for px, py in points:
+        for cx, cy in centres:
+            if (px - cx) * (px - cx) + (py - cy) * (py - cy) <= reach2:
+                break
+        else:
+            out.append((px, py))
+    return tuple(out)
 
 
 def body_of(cfg: WorldConfig) -> Body:
