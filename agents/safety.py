@@ -131,12 +131,19 @@ def binding_reach(w: float, margin: float, a: float, rate: float, slack: float) 
 
 
 def accel_constraints(
-    gains: ControllerGains, body: Body, k: Knowledge, near: Near, centres: list[Point], limit: float
+    gains: ControllerGains,
+    body: Body,
+    k: Knowledge,
+    near: Near,
+    centres: list[Point],
+    limit: float,
+    kept_by: tuple[float, float] | None = None,
 ) -> list[Constraint]:
     """Every barrier that could bind for an acceleration of at most `limit`: one for each
     sensed point (full share, braking A), one for each heard neighbour (`centres`: where
     its broadcast puts it now; relative velocity, braking 2 A, half the share). Offsets
-    beyond their binding reach are skipped before any square root: most of them."""
+    beyond their binding reach are skipped before any square root: most of them. With
+    `kept_by`, only the first barrier that command breaks, if any (the common question)."""
     brake, rate = gains.safety_brake * body.max_accel, gains.safety_rate
     reach = body.radius + gains.safety_margin
     pair = reach + body.radius
@@ -145,27 +152,39 @@ def accel_constraints(
     slack = limit / rate
     closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
     receding2 = binding_reach(0.0, reach, brake, rate, slack)
-    for ox, oy in chain(k.obstacle_points, (p[:2] for p in near.values() if p[2] != k.tick)):
+    remembered = [p[:2] for p in near.values() if p[2] != k.tick] if near else ()
+    for ox, oy in chain(k.obstacle_points, remembered) if remembered else k.obstacle_points:
         dx, dy = x - ox, y - oy
         d2 = dx * dx + dy * dy
         if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
             c = barrier(dx, dy, vx, vy, reach, brake, rate, 1.0)
-            if c[2] >= -limit:
+            if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
                 out.append(c)
+                if kept_by is not None:
+                    return out
     pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
     receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
     for (ox, oy), nb in zip(centres, k.neighbours):
-        dx, dy, wx, wy = x - ox, y - oy, vx - nb.vx, vy - nb.vy
+        dx, dy = x - ox, y - oy
         d2 = dx * dx + dy * dy
-        if d2 >= receding2 and (
-            dx * wx + dy * wy >= 0.0 or d2 >= binding_reach(abs(wx) + abs(wy), pair, pair_brake, rate, slack)
-        ):
-            continue  # beyond reach (|w| is at most its L1 norm), receding or closing
+        if d2 >= receding2:
+            wx, wy = vx - nb.vx, vy - nb.vy
+            if dx * wx + dy * wy >= 0.0:
+                continue  # beyond reach, receding
+            # binding_reach(|w|_1, ...) inline (|w| is at most its L1 norm): the hot path
+            w = abs(wx) + abs(wy)
+            far = pair + ((w + slack) ** 2 + pair_brake * w / rate) / pair_brake
+            if d2 >= far * far:
+                continue  # beyond reach, closing
+        else:
+            wx, wy = vx - nb.vx, vy - nb.vy
         if d2 <= EPS * EPS:
             continue
         c = barrier(dx, dy, wx, wy, pair, pair_brake, rate, 0.5)
-        if c[2] >= -limit:
+        if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
             out.append(c)
+            if kept_by is not None:
+                return out
     return out
 
 
@@ -179,8 +198,7 @@ def filter_accel(
     takes every barrier that could bind anywhere in the disc."""
     if not active(gains, body):
         return u
-    near_u = accel_constraints(gains, body, k, near, centres, math.hypot(*u))
-    if all(nx * u[0] + ny * u[1] >= b for nx, ny, b in near_u):
+    if not accel_constraints(gains, body, k, near, centres, math.hypot(*u), kept_by=u):
         return u  # nothing binds: the nominal command, untouched
     return closest_feasible(u, accel_constraints(gains, body, k, near, centres, body.max_accel), body.max_accel)
 
