@@ -12,7 +12,6 @@ import typer
 from swarmrt.core.errors import UserError
 
 EXIT_USER_ERROR = 2
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 WorldArg = Annotated[Path, typer.Argument(help="A world file (worlds/*.toml).", show_default=False)]
 SetOpt = Annotated[

@@ -9,8 +9,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarmrt.cli.common import DEFAULT_CONNECT, Commands, ConnectOpt, LogArg, note
-from swarmrt.config.launch import check_run_id
+from swarmrt.cli.common import Commands, ConnectOpt, LogArg, note
+from swarmrt.config.launch import DEFAULT_ENDPOINT, check_run_id
 from swarmrt.core.errors import UserError
 
 commands = Commands()
@@ -50,7 +50,7 @@ def replay(
         Optional[list[str]],
         typer.Option("--topics", help="Only these channels (names or patterns like 'sense/*', 'nbr/**'); repeatable."),
     ] = None,
-    connect: ConnectOpt = [DEFAULT_CONNECT],
+    connect: ConnectOpt = [DEFAULT_ENDPOINT],
     loop: Annotated[bool, typer.Option("--loop", help="Start over at the end, until Ctrl-C.")] = False,
     json_output: Annotated[bool, typer.Option("--json", help="Print what was sent as JSON.")] = False,
     strict: StrictOpt = False,

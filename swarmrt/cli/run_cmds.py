@@ -10,8 +10,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarmrt.cli.common import DEFAULT_CONNECT, AgentsOpt, Commands, ConnectOpt, DurationOpt, SeedOpt, SetOpt, WorldArg
-from swarmrt.config.launch import check_run_id
+from swarmrt.cli.common import AgentsOpt, Commands, ConnectOpt, DurationOpt, SeedOpt, SetOpt, WorldArg
+from swarmrt.config.launch import DEFAULT_ENDPOINT, check_run_id
 from swarmrt.config.world import load_world
 from swarmrt.core.errors import UserError
 
@@ -259,7 +259,7 @@ def agents(
 
 @commands.command()
 def router(
-    listen: Annotated[list[str], typer.Option("--listen", help="Endpoint(s) to listen on.")] = [DEFAULT_CONNECT],
+    listen: Annotated[list[str], typer.Option("--listen", help="Endpoint(s) to listen on.")] = [DEFAULT_ENDPOINT],
 ) -> None:
     """A standalone Zenoh router for tools and hosts to meet at (Ctrl-C stops it)."""
     import signal
@@ -290,7 +290,7 @@ def router(
 def record(
     out: Annotated[Path, typer.Argument(help="The .mcap file to write.", show_default=False)],
     run_id: Annotated[str, typer.Option("--run-id", help="The run to record.")],
-    connect: ConnectOpt = [DEFAULT_CONNECT],
+    connect: ConnectOpt = [DEFAULT_ENDPOINT],
     world: Annotated[Optional[Path], typer.Option(help="The run's world file, attached to the log.")] = None,
     duration: Annotated[Optional[float], typer.Option(help="Stop after this many wall seconds.")] = None,
     until_finished: Annotated[

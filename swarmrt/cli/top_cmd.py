@@ -7,8 +7,8 @@ from typing import Annotated, Optional
 
 import typer
 
-from swarmrt.cli.common import DEFAULT_CONNECT, Commands, ConnectOpt
-from swarmrt.config.launch import check_run_id
+from swarmrt.cli.common import Commands, ConnectOpt
+from swarmrt.config.launch import DEFAULT_ENDPOINT, check_run_id
 from swarmrt.core.errors import UserError
 
 commands = Commands()
@@ -19,7 +19,7 @@ def top(
     run_id: Annotated[
         Optional[str], typer.Option("--run-id", help="The run to watch (default: the busiest on the bus).")
     ] = None,
-    connect: ConnectOpt = [DEFAULT_CONNECT],
+    connect: ConnectOpt = [DEFAULT_ENDPOINT],
     once: Annotated[bool, typer.Option("--once", help="Print one snapshot and exit.")] = False,
     json_output: Annotated[bool, typer.Option("--json", help="With --once: the snapshot as JSON.")] = False,
     interval: Annotated[float, typer.Option(help="Seconds between refreshes (and the --once window).")] = 1.0,

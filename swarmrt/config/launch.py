@@ -13,6 +13,7 @@ from pathlib import Path
 from swarmrt.config.world import ConfigError, parse_section, read_toml
 from swarmrt.core.schema import non_negative, opt, positive, positive_int
 
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a local run's router listens, and tools connect
 CLOCKS = ("lockstep", "realtime")
 RESTART_POLICIES = ("never", "on-failure", "always")
 VIZ_MODES = ("spawn", "rrd", "web", "foxglove", "none")

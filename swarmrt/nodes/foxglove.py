@@ -21,9 +21,10 @@ import sys
 import foxglove
 from foxglove.websocket import Capability, WebSocketServer
 
+from swarmrt.config.launch import DEFAULT_ENDPOINT
 from swarmrt.core.errors import UserError
 from swarmrt.core.messages import Event, Goal, Stats, Truth, WorldInfo
-from swarmrt.nodes.live import DEFAULT_ENDPOINT, LiveView, endpoint_of
+from swarmrt.nodes.live import LiveView, endpoint_of
 from swarmrt.tools.foxglove_scene import FoxgloveChannels, FoxgloveScene, sim_ns
 from swarmrt.transport.bus import is_loopback_endpoint
 from swarmrt.transport.process import ProcessSpec

@@ -24,8 +24,6 @@ from swarmrt.core.messages import Event, Goal, Stats, Truth, WorldInfo
 from swarmrt.nodes.runtime import Node
 from swarmrt.transport.bus import Bus
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-
 
 def endpoint_of(run_id: str | None, runs: Path = Path("runs")) -> str | None:
     """The router endpoint a local run wrote to runs/<run_id>/control.json, if any."""

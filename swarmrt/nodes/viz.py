@@ -12,8 +12,9 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 
+from swarmrt.config.launch import DEFAULT_ENDPOINT
 from swarmrt.core.messages import Event, Goal, Sense, Stats, Truth, WorldInfo
-from swarmrt.nodes.live import DEFAULT_ENDPOINT, LiveView, endpoint_of
+from swarmrt.nodes.live import LiveView, endpoint_of
 from swarmrt.tools import rerun_log
 from swarmrt.tools.rerun_outputs import Outputs, Viewers, has_display, new_recording
 from swarmrt.tools.rerun_scene import LiveSink, Scene

@@ -13,7 +13,6 @@ anything opens a Zenoh session (it never opens one), and none of them outlives i
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -27,6 +26,7 @@ from rich.console import Console
 
 from swarmrt.core.schema import WorldConfig
 from swarmrt.core.spawn import initial_poses
+from swarmrt.run.rundir import ProcessRow, RunDir
 from swarmrt.transport.process import (
     ProcessSpec,
     child_main,
@@ -84,17 +84,9 @@ def run_agents(
     children: dict[int, multiprocessing.process.BaseProcess] = {}
 
     def write_processes() -> None:
-        rows = [
-            {"role": "agents", "id": 0, "pid": os.getpid(), "alive": True},
-            {"role": "forkserver", "id": 0, "pid": forkserver_pid, "alive": True},
-        ]
-        rows += [
-            {"role": "agent", "id": i, "pid": p.pid, "alive": p.is_alive(), "exitcode": p.exitcode}
-            for i, p in children.items()
-        ]
-        tmp = run_dir / "processes.json.tmp"
-        tmp.write_text(json.dumps(rows, indent=1))
-        tmp.replace(run_dir / "processes.json")
+        rows = [ProcessRow("agents", 0, os.getpid(), True), ProcessRow("forkserver", 0, forkserver_pid, True)]
+        rows += [ProcessRow("agent", i, p.pid, p.is_alive(), p.exitcode, restarts=0) for i, p in children.items()]
+        RunDir(run_dir).write_processes(rows)
 
     try:
         for i in ids:
