@@ -472,7 +472,8 @@ def test_ctl_set_changes_the_channel_live(tmp_path, transport):
         assert bad.returncode == 2 and "fixed for a run" in bad.stderr
         done = ctl("set", "comms.loss", "1.0")
         assert done.returncode == 0, done.stderr
-        assert "comms.loss = 1.0, applied by every agent" in done.stdout
+        radios = "the world's medium" if transport == "medium" else "every agent's radio"
+        assert f"comms.loss = 1.0, applied by {radios} from the next tick" in done.stdout
         out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:

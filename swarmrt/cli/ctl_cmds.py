@@ -39,7 +39,7 @@ def ctl(
         typer.echo(f"{run_id}: {command} sent")
     elif done.kind == "comms_set":
         typer.echo(
-            f"{run_id}: {order.key} = {order.value}, applied by every agent from its next tick (the run was at tick {done.tick}, t = {done.t:.2f} s)"
+            f"{run_id}: {order.key} = {order.value}, applied by {done.applied_by} from the next tick (the run was at tick {done.tick}, t = {done.t:.2f} s)"
         )
     else:
         what = (

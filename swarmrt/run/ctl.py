@@ -61,6 +61,7 @@ class Confirmation:
     tick: int
     t: float
     pid: int | None = None  # kill, revive: the agent's process
+    applied_by: str = "the radios"  # set: which radios apply it (docs/architecture.md, "Radio")
 
 
 def make_order(command: str, key: str | None = None, value: str | None = None) -> Order:
@@ -128,4 +129,6 @@ def _confirmation(bus, events: queue.SimpleQueue, run_id: str, order: Order, tim
         if event.kind == "ctl_refused":
             raise CtlError(f"{run_id}: {order.what} refused: {event.data.get('reason')}")
         if event.kind in CONFIRMATIONS:
-            return Confirmation(event.kind, event.tick, event.t, event.data.get("pid"))
+            return Confirmation(
+                event.kind, event.tick, event.t, event.data.get("pid"), event.data.get("applied_by", "the radios")
+            )

@@ -73,7 +73,8 @@ class Orders:
         except ValueError as exc:  # every agent refuses it too; it is reported once, here
             self.sup.emit("ctl_refused", "warn", command="set", request=data["request"], reason=str(exc))
             return
-        self.sup.emit("comms_set", "info", **data)
+        medium = self.sup.cfg.comms.transport == "medium"
+        self.sup.emit("comms_set", "info", applied_by="the world's medium" if medium else "every agent's radio", **data)
 
     def kill_revive(self, command: str, args: dict) -> None:
         sup = self.sup
