@@ -225,4 +225,3 @@ def _required(value: tuple[float, ...] | None, ob: ObstacleSpec, key: str) -> tu
 SPAWN_STREAM = 1
 SENSING_STREAM = 2
 ESCAPE_STREAM = 3
-CHANNEL_STREAM = 4
