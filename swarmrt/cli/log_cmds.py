@@ -266,18 +266,20 @@ def viz(
     Without an output option: the desktop viewer when a display is present, else an .rrd file (next to the log, or <run_id>.rrd)."""
     from swarmrt.nodes import viz as viz_module
 
+    reader = None
     if from_ is not None:
         from swarmrt.tools.mcap_log import open_log
 
-        with strict_verdict(), open_log(from_, strict=strict) as checked:  # before any output exists
-            note(checked.note())
+        with strict_verdict():  # before any output exists
+            reader = open_log(from_, strict=strict)
+        note(reader.note())
     if screenshot is not None and from_ is None:
         raise UserError("--screenshot needs --from LOG")
     if fps < 0:
         raise UserError(f"--fps {fps}: must be >= 0")
     try:
         code = viz_module.main(
-            log=from_,
+            log=reader,
             run_id=run_id,
             connect=connect,
             spawn=spawn,
@@ -295,6 +297,9 @@ def viz(
     except RuntimeError as exc:
         typer.echo(f"error: {exc}", err=True)
         code = 1
+    finally:
+        if reader is not None:
+            reader.close()
     raise typer.Exit(code)
 
 

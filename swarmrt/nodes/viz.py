@@ -16,6 +16,7 @@ from swarmrt.config.launch import DEFAULT_ENDPOINT
 from swarmrt.core.messages import Event, Goal, Sense, Stats, Truth, WorldInfo
 from swarmrt.nodes.live import LiveView, endpoint_of
 from swarmrt.tools import rerun_log
+from swarmrt.tools.mcap_log import LogReader
 from swarmrt.tools.rerun_outputs import Outputs, Viewers, has_display, new_recording
 from swarmrt.tools.rerun_scene import LiveSink, Scene
 from swarmrt.transport.bus import Bus
@@ -145,7 +146,7 @@ def run(spec: ProcessSpec) -> int:
 
 def main(
     *,
-    log: Path | None,
+    log: LogReader | None,
     run_id: str | None,
     connect: list[str] | None,
     spawn: bool,
@@ -160,7 +161,7 @@ def main(
     png: Path | None = None,
     at_tick: int | None = None,
 ) -> int:
-    """The `swarmrt viz` command: a log (`log`) or a live run to the chosen outputs."""
+    """The `swarmrt viz` command: a log (`log`, opened by the caller) or a live run to the chosen outputs."""
     say = Outputs().say
 
     def on_term(signum, frame):

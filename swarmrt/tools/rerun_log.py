@@ -6,7 +6,6 @@ call per few thousand ticks instead of one per row.
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ import numpy as np
 import rerun as rr
 
 from swarmrt.core.messages import Event, Goal, Sense, Stats, Truth, WorldInfo
+from swarmrt.tools.mcap_log import LogReader
 from swarmrt.tools.rerun_outputs import Outputs, Viewers, has_display, new_recording, screenshot
 from swarmrt.tools.rerun_scene import SIM_TIME, TICK, ArchetypeClass, LiveSink, Row, Scene
 
@@ -127,7 +127,7 @@ class ConvertResult:
 
 
 def convert(
-    log_path: str | os.PathLike,
+    reader: LogReader,
     outputs: Outputs,
     *,
     ir: bool = True,
@@ -136,16 +136,16 @@ def convert(
     serve_until_interrupted: bool = False,
     on_done: Callable[[ConvertResult], None] | None = None,
 ) -> ConvertResult:
-    """Draw every tick of an MCAP log into the outputs, with column sends."""
+    """Draw every tick of an opened MCAP log into the outputs, with column sends (the
+    caller opened it, through `open_log`, and closes it)."""
     from swarmrt.tools.log_channels import LogMessage, decode_as
-    from swarmrt.tools.mcap_log import open_log
 
     started = time.monotonic()
     result = ConvertResult()
-    reader = open_log(log_path)
+    log_path = reader.path
     result.salvaged = reader.salvaged
     meta = reader.run_metadata()
-    run_id = run_id or meta.get("run_id") or Path(log_path).parent.name or Path(log_path).stem
+    run_id = run_id or meta.get("run_id") or log_path.parent.name or log_path.stem
     topics = OFFLINE_TOPICS + (["sense/*"] if ir else [])
     viewers: Viewers | None = None
     try:
@@ -220,16 +220,17 @@ def convert(
         viewers.close(serve_until_interrupted=serve_until_interrupted)
         viewers = None
     finally:
-        reader.close()
         if viewers is not None:  # interrupted or failed: still stop what was started
             viewers.close()
     return result
 
 
-def show(log: Path, outputs: Outputs, *, ir: bool | None, links: bool, png: Path | None, at_tick: int | None) -> int:
+def show(
+    reader: LogReader, outputs: Outputs, *, ir: bool | None, links: bool, png: Path | None, at_tick: int | None
+) -> int:
     """`swarmrt viz --from LOG`; without an output, the desktop viewer when a display is
     present, else LOG.rrd (a screenshot is always taken of a file)."""
-    say = outputs.say
+    say, log = outputs.say, reader.path
     shot: tuple[Path, Path] | None = None  # the file a screenshot is taken of, and the PNG
     if png is not None:
         outputs.rrd = outputs.rrd or Path(log).with_suffix(".rrd")
@@ -251,7 +252,12 @@ def show(log: Path, outputs: Outputs, *, ir: bool | None, links: bool, png: Path
 
     try:
         convert(
-            log, outputs, ir=True if ir is None else ir, links=links, serve_until_interrupted=outputs.web, on_done=done
+            reader,
+            outputs,
+            ir=True if ir is None else ir,
+            links=links,
+            serve_until_interrupted=outputs.web,
+            on_done=done,
         )
     except KeyboardInterrupt:
         return 130
