@@ -107,8 +107,7 @@ def test_broadcasts_reach_only_the_receivers_in_range_at_their_tick():
         medium.carry(broadcast(sender, 1, 4), sender, now=4)
     senses = [sense_of(i, 5, np.flatnonzero(reach[i]).tolist()) for i in range(4)]
     medium.open_tick(5, links_of(reach))
-    for sense in senses:
-        medium.deliver(sense)
+    medium.deliver(senses)
     assert [[m.id for m in s.nbr] for s in senses] == [[1], [0], [], []]
     assert medium.counters()["dropped_range"] == 2 + 2 + 3 + 3  # each sender missed the others out of range
 
@@ -126,21 +125,19 @@ def test_a_late_broadcast_reaches_the_receivers_in_range_at_its_own_tick():
     at_4[0, 2] = at_4[2, 0] = True  # 0 heard 2 at tick 4 ...
     at_5[0, 1] = at_5[1, 0] = True  # ... and 1, not 2, at tick 5
     medium.open_tick(5, links_of(at_4))
-    for i in range(4):
-        medium.deliver(sense_of(i, 5, np.flatnonzero(at_4[i]).tolist()))
+    medium.deliver([sense_of(i, 5, np.flatnonzero(at_4[i]).tolist()) for i in range(4)])
     assert medium.carry(broadcast(2, 1, 4), 2, now=5)
     medium.open_tick(6, links_of(at_5))
     senses = [sense_of(i, 6, np.flatnonzero(at_5[i]).tolist()) for i in range(4)]
-    for sense in senses:
-        medium.deliver(sense)
+    medium.deliver(senses)
     assert [[m.id for m in s.nbr] for s in senses] == [[2], [], [], []]
-    assert medium.radios[0].counters.late == 0 and medium.counters()["nbr_overheard"] == 0
+    assert medium.counters()["nbr_late"] == 0 and medium.counters()["nbr_overheard"] == 0
 
 
 def test_a_live_change_reaches_every_receiver_once():
     medium = medium_of()
     medium.set("loss", 1.0)
-    assert all(r.comms.loss == 1.0 for r in medium.radios) and medium.counters()["comms_changes"] == 1
+    assert medium.radios.comms.loss == 1.0 and medium.counters()["comms_changes"] == 1
     with pytest.raises(ValueError, match="fixed for a run"):
         medium.set("transport", "direct")
     assert medium.counters()["comms_changes"] == 1

@@ -4,6 +4,7 @@ path delivers what every receiver's own radio delivers."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -13,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarmrt.config.world import load_world
-from swarmrt.core.channel import _CAPACITY, Radio, link_hash, link_uniform
+from swarmrt.core.channel import LIVE_KEYS, Radio, broadcast_period, link_hash, link_uniform, radio_stats
 from swarmrt.core.medium import Medium
 from swarmrt.core.messages import Nbr, Sense
 from swarmrt.core.physics import RadioLinks
@@ -21,7 +22,6 @@ from swarmrt.core.radio_batch import (
     CAUSE_NAMES,
     NO_MEMO,
     Pairs,
-    capacity_order,
     judge_pairs,
     link_hashes,
     link_uniforms,
@@ -88,7 +88,7 @@ def test_batched_verdicts_equal_the_scalar_radio_ones(comms, changed, seed, dt, 
                     radio.set(key, getattr(changed, key))
         c = radios[0].comms
         s, r, q, size, d = (list(col) for col in zip(*pairs))
-        memos = [radios[ri].ge_memo(si) for si, ri in zip(s, r)]
+        memos = [radios[ri]._ge.get(si) for si, ri in zip(s, r)]
         batch = Pairs(
             np.array(s),
             np.array(r),
@@ -106,16 +106,8 @@ def test_batched_verdicts_equal_the_scalar_radio_ones(comms, changed, seed, dt, 
         if verdicts.ge_judged is not None:
             assert verdicts.ge_bad is not None
             for i, (si, ri, qi) in enumerate(zip(s, r, q)):
-                memo = radios[ri].ge_memo(si)
+                memo = radios[ri]._ge.get(si)
                 assert (memo == (qi, bool(verdicts.ge_bad[i]))) if verdicts.ge_judged[i] else memo == memos[i]
-
-
-@SETTINGS
-@given(seed=u64, n=st.integers(1, 30), receiver=st.integers(0, 9))
-def test_the_capacity_lottery_is_the_scalar_one(seed, n, receiver):
-    senders, seqs = list(range(n)), [3 * i + 1 for i in range(n)]
-    rank = [link_hash(seed, s, receiver, q, _CAPACITY) for s, q in zip(senders, seqs)]
-    assert capacity_order(seed, senders, receiver, seqs) == sorted(range(n), key=rank.__getitem__)
 
 
 def links(within: np.ndarray) -> RadioLinks:
@@ -124,55 +116,85 @@ def links(within: np.ndarray) -> RadioLinks:
 
 
 class ScalarMedium(Medium):
-    """The reference: every receiver left to its own radio's scalar path."""
+    """The reference: every receiver's own scalar `Radio`, handed the broadcasts from the
+    senders in range of it at their tick (the world's links of then, or of now once forgotten)."""
 
-    def _judge(self, tick, in_range):
-        judged = super()._judge(tick, in_range)
-        judged.scalar = set(range(self.n))
-        return judged
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        period = broadcast_period(cfg.comms.rate, cfg.world.dt)
+        self.scalar = [Radio(cfg.comms, i, cfg.world.seed, cfg.world.dt, self.n, period) for i in range(self.n)]
+
+    def open_tick(self, tick, in_range):
+        super().open_tick(tick, in_range)
+        for by_sender in self.judging.values():
+            for sender, msg in by_sender.items():
+                self.scalar[sender].sent(msg)
+
+    def deliver(self, senses):
+        for sense in senses:
+            heard = []
+            for t, by_sender in self.judging.items():
+                reach = self.reach.get(t)
+                senders = sense.in_range if reach is None else reach.of(sense.id)
+                heard.extend(by_sender[s] for s in senders if s in by_sender)
+            sense.nbr = self.scalar[sense.id].step(self.tick, sense.x, sense.y, sense.in_range, heard)
+
+    def set(self, key, value):
+        super().set(key, value)
+        for radio in self.scalar:
+            radio.set(key, value)
+
+    def counters(self):
+        return {**super().counters(), **radio_stats(self.scalar), "comms_changes": self.changes}
 
 
 @SETTINGS
-@given(comms=comms_st, seed=u64, data=st.data())
-def test_the_medium_batch_delivers_what_the_scalar_radios_deliver(comms, seed, data):
-    """Random ticks of positions, links, deaths and late broadcasts; senses and counters equal."""
+@given(comms=comms_st, changed=comms_st, seed=u64, data=st.data())
+def test_the_medium_delivers_what_every_receivers_scalar_radio_delivers(comms, changed, seed, data):
+    """Random ticks of positions, links, deaths and returns, broadcasts up to three ticks
+    late and a live change of every key: the senses, the counters and the memos equal."""
     n = data.draw(st.integers(2, 7))
     cfg = load_world(CORRIDOR, agents=n)
     cfg = dataclasses.replace(cfg, comms=comms)
     cfg = dataclasses.replace(cfg, world=dataclasses.replace(cfg.world, seed=seed))
     fast, slow = Medium(cfg), ScalarMedium(cfg)
+    ticks = data.draw(st.integers(1, 20))
+    change_at = data.draw(st.integers(0, ticks))
     seq = [0] * n
-    held: list[Nbr] = []  # broadcasts that come in a tick late
-    for tick in range(data.draw(st.integers(1, 12))):
+    held: dict[int, list[Nbr]] = {}  # tick they come in -> broadcasts that come in late
+    for tick in range(ticks):
+        if tick == change_at:
+            for medium in (fast, slow):
+                for key in LIVE_KEYS:
+                    with contextlib.suppress(ValueError):  # a capacity of 0 is refused live
+                        medium.set(key, getattr(changed, key))
         within = np.array(data.draw(st.lists(st.booleans(), min_size=n * n, max_size=n * n))).reshape(n, n)
         within = (within | within.T) & ~np.eye(n, dtype=bool)
         alive = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
         pos = data.draw(st.lists(st.floats(-5, 5), min_size=2 * n, max_size=2 * n))
         for medium in (fast, slow):
             medium.open_tick(tick, links(within))
-        for i in range(n):
-            if not alive[i]:
-                continue
-            sense = Sense(
-                tick, tick * 0.05, i, pos[2 * i], pos[2 * i + 1], 0, 0, 0, [], [], np.flatnonzero(within[i]).tolist()
-            )
-            twin = dataclasses.replace(sense)
-            fast.deliver(sense)
-            slow.deliver(twin)
-            assert sense.nbr == twin.nbr
-        for msg in held:
+        senses = [
+            Sense(tick, tick * 0.05, i, pos[2 * i], pos[2 * i + 1], 0, 0, 0, [], [], np.flatnonzero(within[i]).tolist())
+            for i in range(n)
+            if alive[i]
+        ]
+        twins = [dataclasses.replace(sense) for sense in senses]
+        fast.deliver(senses)
+        slow.deliver(twins)
+        assert [s.nbr for s in senses] == [s.nbr for s in twins]
+        for msg in held.pop(tick, []):
             for medium in (fast, slow):
                 medium.carry(msg, msg.id, tick)
-        held = []
         for i in range(n):
             if alive[i] and data.draw(st.booleans()):
                 seq[i] += 1
                 msg = Nbr(i, seq[i], tick, pos[2 * i], pos[2 * i + 1], 0.0, 0.0, 0.0, "follower")
-                if data.draw(st.integers(0, 4)) == 0:
-                    held.append(msg)
+                late = data.draw(st.sampled_from([0, 0, 0, 1, 3]))
+                if late:
+                    held.setdefault(tick + late, []).append(msg)
                 else:
                     for medium in (fast, slow):
                         medium.carry(msg, i, tick)
     assert fast.counters() == slow.counters()
-    for a, b in zip(fast.radios, slow.radios):
-        assert a.counters == b.counters and a._ge == b._ge
+    assert fast.radios.ge == {r * n + s: memo for r, radio in enumerate(slow.scalar) for s, memo in radio._ge.items()}

@@ -54,6 +54,7 @@ import math
 import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from swarmrt.core.messages import Nbr, encode
 from swarmrt.core.schema import CommsSection
@@ -327,45 +328,6 @@ class Radio:
             self.offer(msg, tick, math.hypot(msg.x - px, msg.y - py))
         return self._leave(tick, x, y)
 
-    def step_judged(
-        self,
-        tick: int,
-        x: float,
-        y: float,
-        in_range,
-        judged: int,
-        dropped: dict[str, int],
-        msgs: list[Nbr],
-        dues: list[int],
-    ) -> list[Nbr]:
-        """`step` for `judged` broadcasts of `tick - 1` from senders in `in_range`, already
-        judged elsewhere (the medium judges a whole tick at once: core/radio_batch.py):
-        `dropped` counts them by cause, `msgs` are the survivors in (id, seq) order, due at `dues`."""
-        self._arrive(tick, in_range)
-        c = self.counters
-        c.received += judged
-        c.judged += judged
-        for cause, count in dropped.items():
-            c.dropped[cause] += count
-        if len(set(dues)) == 1:  # no jitter: one delivery tick for all
-            self._pending.setdefault(max(dues[0], tick), []).extend(msgs)
-        else:
-            for msg, due in zip(msgs, dues):
-                self._pending.setdefault(max(due, tick), []).append(msg)
-        return self._leave(tick, x, y)
-
-    def position_at(self, tick: int) -> tuple[float, float] | None:
-        """Where this receiver was at `tick`, if it stepped then (for distance loss)."""
-        return self._position.get(tick)
-
-    def ge_memo(self, sender: int) -> tuple[int, bool] | None:
-        """The memo of the Gilbert-Elliott walk of the link from `sender`: (seq, bad)."""
-        return self._ge.get(sender)
-
-    def remember_ge(self, sender: int, seq: int, bad: bool) -> None:
-        """A Gilbert-Elliott state judged elsewhere, as `_ge_bad` would have memoised it."""
-        self._ge[sender] = (seq, bad)
-
     def _arrive(self, tick: int, in_range) -> frozenset:
         """The start of a step: the in-range set of `tick - 1` kept, the range drops counted."""
         prev = tick - 1
@@ -409,9 +371,18 @@ class Radio:
         return sum(len(v) for v in self._pending.values())
 
 
-def radio_stats(radios: Iterable[Radio]) -> dict:
+class Counted(Protocol):
+    """A receiver's radio, or many: their counters and the messages they hold."""
+
+    counters: RadioCounters
+
+    @property
+    def in_flight(self) -> int: ...
+
+
+def radio_stats(radios: Iterable[Counted]) -> dict:
     """The counters of some receivers' radios, summed, as stats fields: one radio in an
-    agent (direct transport), every receiver's in the world (the medium)."""
+    agent (direct transport), every receiver's in the world (the medium, in arrays)."""
     out = dict.fromkeys(("nbr_received", "nbr_in_range", "nbr_delivered", *(f"dropped_{k}" for k in DROP_CAUSES)), 0)
     out.update(nbr_overheard=0, nbr_late=0, nbr_delay_ticks=0, nbr_in_flight=0, comms_changes=0)
     for radio in radios:

@@ -163,9 +163,8 @@ class WorldProcess:
         if medium is not None:
             with self.lock:  # commands carry into the medium from the transport's thread
                 medium.open_tick(m.tick, m.in_range)
+            medium.deliver(senses)  # every receiver's radio at once, a few array operations
         for sense in senses:  # each goes out as soon as it is ready: its agent starts while the others wait
-            if medium is not None:
-                medium.deliver(sense)
             bus.put(self.sense_keys[sense.id], encode(sense))
         sent = self.sent
         sent["truth"] += 1

@@ -86,8 +86,7 @@ class InprocessRun:
         t1 = time.perf_counter()
         if medium is not None:  # the world judged the broadcasts of k-1: the due ones ride in the senses
             medium.open_tick(world.tick, world.in_range)
-            for sense in senses:
-                medium.deliver(sense)
+            medium.deliver(senses)
         else:  # each agent hears the k-1 broadcasts of the senders in its range
             by_sender = {m.id: m for m in self.previous}
             for sense in senses:
