@@ -23,12 +23,24 @@ stall, so a run is reproducible and nothing depends on call order.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+import operator
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 from agents import drive, gap, safety
-from agents.interface import ESCAPE_STREAM, Body, Command, Knowledge, Neighbour, fraction, non_negative, param, positive
+from agents.interface import (
+    ESCAPE_STREAM,
+    Body,
+    Command,
+    Knowledge,
+    Neighbour,
+    centres_at,
+    fraction,
+    non_negative,
+    param,
+    positive,
+)
 
 WANDER = 1  # sub-stream of ESCAPE_STREAM for the wander noise: default_rng([seed, ESCAPE_STREAM, id, tick, WANDER])
 MAX_VIRTUAL = 64  # virtual obstacles an agent remembers (oldest forgotten first)
@@ -101,6 +113,21 @@ class Memory:
     seen: dict = field(default_factory=dict)  # auto: the IR returns remembered (agents.gap)
 
 
+_MEMORY_FIELDS = tuple(f.name for f in fields(Memory))
+_MEMORY_INDEX = {name: i for i, name in enumerate(_MEMORY_FIELDS)}
+_memory_values = operator.attrgetter(*_MEMORY_FIELDS)
+
+
+def evolve(mem: Memory, **changes) -> Memory:
+    """`dataclasses.replace(mem, **changes)`, built positionally from its values: without
+    replace's walk over the fields' specifications it costs about a third less, and the
+    stall detector copies its memory on many ticks."""
+    values = list(_memory_values(mem))
+    for name, value in changes.items():
+        values[_MEMORY_INDEX[name]] = value
+    return Memory(*values)
+
+
 @dataclass(frozen=True, slots=True)
 class State:
     """What one agent carries from tick to tick: the stall detector and escape, and the
@@ -132,11 +159,12 @@ def goal_force(gains: ControllerGains, x: float, y: float, goal: tuple[float, fl
 def obstacle_force(gains: ControllerGains, x: float, y: float, points) -> tuple[float, float]:
     """Sum of k_obs (p - o)/|p - o|^3 over sensed points within obs_influence."""
     fx = fy = 0.0
+    influence, k_obs, hypot = gains.obs_influence, gains.k_obs, math.hypot
     for ox, oy in points:
         dx, dy = x - ox, y - oy
-        r = math.hypot(dx, dy)
-        if 1e-12 < r <= gains.obs_influence:
-            s = gains.k_obs / (r * r * r)
+        r = hypot(dx, dy)
+        if 1e-12 < r <= influence:
+            s = k_obs / (r * r * r)
             fx += s * dx
             fy += s * dy
     return fx, fy
@@ -147,13 +175,14 @@ def agent_force(gains: ControllerGains, x: float, y: float, neighbours) -> tuple
     fx = fy = 0.0
     if gains.k_agent == 0.0:
         return fx, fy
+    repel, k2 = gains.repel_roles, 2.0 * gains.k_agent  # 2 k / r^4 is (2 k) / r^4: the same float
     for nb in neighbours:
-        if nb.role not in gains.repel_roles:
+        if nb.role not in repel:
             continue
         dx, dy = x - nb.x, y - nb.y
         r2 = dx * dx + dy * dy
         if r2 > 1e-24:
-            s = 2.0 * gains.k_agent / (r2 * r2)
+            s = k2 / (r2 * r2)
             fx += s * dx
             fy += s * dy
     return fx, fy
@@ -262,9 +291,13 @@ def virtual_force(
 
 def heard_leader(k: Knowledge) -> Neighbour | None:
     """The leader's latest broadcast, if it reached this agent."""
-    if k.leader is None or k.leader == k.id:
+    leader = k.leader
+    if leader is None or leader == k.id:
         return None
-    return next((nb for nb in k.neighbours if nb.id == k.leader), None)
+    for nb in k.neighbours:
+        if nb.id == leader:
+            return nb
+    return None
 
 
 def steer_goal(k: Knowledge) -> tuple[tuple[float, float] | None, tuple[float, float] | None]:
@@ -294,14 +327,17 @@ def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: 
     """
     if goal is None or gains.stall_window <= 0.0:
         return (
-            replace(mem, goal=None, best=math.inf, stalled_at=math.inf, following=False, virtual=())
+            evolve(mem, goal=None, best=math.inf, stalled_at=math.inf, following=False, virtual=())
             if mem.goal is not None
             else mem
         ), None
     d = math.hypot(goal[0] - k.x, goal[1] - k.y)
-    if mem.goal is None or math.hypot(goal[0] - mem.goal[0], goal[1] - mem.goal[1]) > gains.stall_progress:
+    # The same goal (the very tuple, as the agent's knowledge passes it on tick after tick) is no new goal.
+    if mem.goal is not goal and (
+        mem.goal is None or math.hypot(goal[0] - mem.goal[0], goal[1] - mem.goal[1]) > gains.stall_progress
+    ):
         # A new goal: start watching afresh, and forget the old goal's virtual obstacles.
-        return replace(
+        return evolve(
             mem,
             goal=goal,
             best=d,
@@ -314,18 +350,18 @@ def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: 
             mouth=None,
             rejected=(),
         ), None
-    if mem.goal != goal:
-        mem = replace(mem, goal=goal)
+    if mem.goal is not goal and mem.goal != goal:
+        mem = evolve(mem, goal=goal)
     note = None
     if d <= mem.best - gains.stall_progress:
-        mem = replace(mem, best=d, best_tick=k.tick)
+        mem = evolve(mem, best=d, best_tick=k.tick)
     if mem.stalled_at != math.inf and d <= mem.stalled_at - gains.stall_progress and leaves(gains, body, k, goal, mem):
-        mem = replace(mem, stalled_at=math.inf, following=False, escape_until=-1)
+        mem = evolve(mem, stalled_at=math.inf, following=False, escape_until=-1)
         if mem.strategy == "queue":
-            mem = replace(mem, strategy="")
+            mem = evolve(mem, strategy="")
         note = "escaped"
     if mem.mouth is not None and gap.through(mem.mouth, k.x, k.y)[0] >= gains.escape_radius:
-        mem = replace(mem, strategy="", mouth=None)  # through the passage: the field takes over
+        mem = evolve(mem, strategy="", mouth=None)  # through the passage: the field takes over
     window = max(1, round(gains.stall_window / body.dt))
     if gains.escape == "auto" and mem.mouth is None and k.tick % LOOK_EVERY == 0:
         # A wall follow looks all along; anything else once it is slow (LOOK_AFTER of a window).
@@ -335,7 +371,7 @@ def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: 
         if mem.following and k.tick - mem.follow_since < WALL_FOLLOW_WINDOWS * window:
             return mem, note  # a wall follow may lead away from the goal for a while
         mem = start_escape(
-            gains, body, k, goal, replace(mem, best=d, best_tick=k.tick, stalls=mem.stalls + 1, stalled_at=d)
+            gains, body, k, goal, evolve(mem, best=d, best_tick=k.tick, stalls=mem.stalls + 1, stalled_at=d)
         )
         note = "stalled"
     return mem, note
@@ -358,7 +394,7 @@ def start_escape(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Me
         if through is not None:
             return through
         strategy = situation(gains, body, k, goal, mem)
-        mem = replace(mem, strategy=strategy, following=mem.following and strategy == "wall_follow", mouth=None)
+        mem = evolve(mem, strategy=strategy, following=mem.following and strategy == "wall_follow", mouth=None)
     return begin(strategy, gains, body, k, goal, mem)
 
 
@@ -372,7 +408,7 @@ def look(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) ->
     mouth = gap.find_passage(gains, body, k, mem.seen, goal, nearer, rejected)
     if mouth is None:
         return None
-    return replace(mem, strategy="passage", following=False, mouth=mouth, resume=mem.following, rejected=rejected)
+    return evolve(mem, strategy="passage", following=False, mouth=mouth, resume=mem.following, rejected=rejected)
 
 
 def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> Memory:
@@ -382,9 +418,9 @@ def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal,
     if strategy == "perturb":
         # A random direction, but never toward the goal: that is where the agent is stuck.
         angle = math.atan2(goal[1] - k.y, goal[0] - k.x) + float(rng.uniform(0.5 * math.pi, 1.5 * math.pi))
-        return replace(mem, nudge=(math.cos(angle), math.sin(angle)), escape_until=k.tick + window)
+        return evolve(mem, nudge=(math.cos(angle), math.sin(angle)), escape_until=k.tick + window)
     if strategy == "virtual_obstacle":
-        return replace(mem, virtual=(*mem.virtual, (k.x, k.y))[-MAX_VIRTUAL:])
+        return evolve(mem, virtual=(*mem.virtual, (k.x, k.y))[-MAX_VIRTUAL:])
     if strategy == "wall_follow":
         normal = boundary_normal(k.x, k.y, boundary_points(gains, body, k, mem), gains.obs_influence)
         if normal is None:
@@ -399,7 +435,7 @@ def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal,
             side = -1.0 if toward > 0 else 1.0  # goal to the left of the normal: boundary on the left
         else:
             side = 1.0 if rng.random() < 0.5 else -1.0
-        return replace(mem, following=True, side=side, follow_since=k.tick, normal=normal)
+        return evolve(mem, following=True, side=side, follow_since=k.tick, normal=normal)
     return mem
 
 
@@ -409,7 +445,7 @@ def boundary_points(gains: ControllerGains, body: Body | None, k: Knowledge, mem
     within BODY_AHEAD along the way it goes (followed round, not pushed); else all of them."""
     if gains.escape != "auto" or body is None:
         return k.obstacle_points
-    static = gap.static_returns(body, k, [nb.at(k.tick, body.dt) for nb in k.neighbours])
+    static = gap.static_returns(body, k, centres_at(k.neighbours, k.tick, body.dt))
     tx, ty = mem.side * mem.normal[1], -mem.side * mem.normal[0]
     ahead = [
         (px, py)
@@ -442,8 +478,8 @@ def escape_force(
             # A pocket, not a passage: follow its boundary as a bug would (on along the
             # wall it was found from, if any), and do not take it for a passage again.
             rejected = (*mem.rejected, (mouth.x, mouth.y, k.tick))[-MAX_VIRTUAL:]
-            mem = replace(mem, mouth=None, strategy="wall_follow", rejected=rejected)
-            mem = replace(mem, following=True) if mem.resume else begin("wall_follow", gains, body, k, goal, mem)
+            mem = evolve(mem, mouth=None, strategy="wall_follow", rejected=rejected)
+            mem = evolve(mem, following=True) if mem.resume else begin("wall_follow", gains, body, k, goal, mem)
             return escape_force(gains, body, k, goal, mem)
         vx, vy = gap.passage_velocity(gains, body, k, mouth, goal)
         return (gains.k_damp * vx, gains.k_damp * vy), "field", mem
@@ -466,7 +502,7 @@ def escape_force(
             # a whole turn without finding it again ends the follow (it is gone).
             lost = mem.lost + 1
             if lost * CURVE >= 2.0 * math.pi:
-                return (0.0, 0.0), "", replace(mem, following=False, lost=0)
+                return (0.0, 0.0), "", evolve(mem, following=False, lost=0)
             normal = mem.normal
             c, s = math.cos(-CURVE * mem.side), math.sin(-CURVE * mem.side)
             normal = (c * normal[0] - s * normal[1], s * normal[0] + c * normal[1])
@@ -475,7 +511,7 @@ def escape_force(
             hug = (0.0, 0.0)
         tangent = (mem.side * normal[1], -mem.side * normal[0])  # boundary on the right for side +1
         f = gains.k_escape
-        return (f * (tangent[0] + hug[0]), f * (tangent[1] + hug[1])), "goal", replace(mem, normal=normal, lost=lost)
+        return (f * (tangent[0] + hug[0]), f * (tangent[1] + hug[1])), "goal", evolve(mem, normal=normal, lost=lost)
     return (0.0, 0.0), "", mem
 
 
@@ -484,19 +520,25 @@ def escape_force(
 
 def total_force(gains: ControllerGains, k: Knowledge, body: Body | None = None) -> tuple[float, float]:
     """The potential-field force without escapes (what a fresh agent feels)."""
-    (fx, fy), _, _ = forces(gains, k, Memory(), body)
+    (fx, fy), _ = forces(gains, k, Memory(), body, *steer_goal(k))
     return fx, fy
 
 
 def forces(
-    gains: ControllerGains, k: Knowledge, mem: Memory, body: Body | None = None
-) -> tuple[tuple[float, float], Memory, tuple]:
-    """Sum of every term; returns (force, memory, (goal point, slot point))."""
-    goal, slot = steer_goal(k)
+    gains: ControllerGains,
+    k: Knowledge,
+    mem: Memory,
+    body: Body | None,
+    goal: tuple[float, float] | None,
+    slot: tuple[float, float] | None,
+) -> tuple[tuple[float, float], Memory]:
+    """Sum of every term, toward the goal and slot points `steer_goal` gives; returns
+    (force, memory). A term whose gain is zero (or that has nothing to act on) is 0.0
+    without being called, and is still added, so the sum is the same floats."""
     (ex, ey), suspend, mem = escape_force(gains, body, k, goal, mem)
     if suspend == "field":
         dx, dy = damping_force(gains, k.vx, k.vy)
-        return (ex + dx, ey + dy), mem, (goal, slot)
+        return (ex + dx, ey + dy), mem
     if goal is not None and not suspend:
         gx, gy = goal_force(gains, k.x, k.y, goal)
     elif k.mission == "flock" and goal is None:
@@ -505,17 +547,24 @@ def forces(
         gx, gy = gains.k_goal * math.cos(k.theta), gains.k_goal * math.sin(k.theta)
     else:
         gx, gy = 0.0, 0.0
-    ox, oy = obstacle_force(gains, k.x, k.y, k.obstacle_points)
-    ax, ay = agent_force(gains, k.x, k.y, k.neighbours)
+    x, y, neighbours = k.x, k.y, k.neighbours
+    ox, oy = obstacle_force(gains, x, y, k.obstacle_points) if k.obstacle_points else (0.0, 0.0)
+    ax, ay = agent_force(gains, x, y, neighbours) if neighbours else (0.0, 0.0)
     dx, dy = damping_force(gains, k.vx, k.vy)
-    lx, ly = leader_force(gains, k.x, k.y, heard_leader(k)) if k.role != "leader" else (0.0, 0.0)
-    sx, sy = formation_force(gains, k.x, k.y, slot)
-    cx, cy = cohesion_force(gains, k.x, k.y, k.neighbours)
-    vx, vy = alignment_force(gains, k.vx, k.vy, k.neighbours)
-    wx, wy = wander_force(gains, body, k) if body is not None else (0.0, 0.0)
+    if k.role != "leader" and gains.k_leader != 0.0:
+        lx, ly = leader_force(gains, x, y, heard_leader(k))
+    else:
+        lx = ly = 0.0
+    sx, sy = formation_force(gains, x, y, slot) if slot is not None else (0.0, 0.0)
+    if neighbours and (gains.k_cohesion != 0.0 or gains.k_align != 0.0):
+        cx, cy = cohesion_force(gains, x, y, neighbours)
+        vx, vy = alignment_force(gains, k.vx, k.vy, neighbours)
+    else:
+        cx = cy = vx = vy = 0.0
+    wx, wy = wander_force(gains, body, k) if body is not None and gains.k_wander != 0.0 else (0.0, 0.0)
     fx = gx + ox + ax + dx + lx + sx + cx + vx + ex + wx
     fy = gy + oy + ay + dy + ly + sy + cy + vy + ey + wy
-    return (fx, fy), mem, (goal, slot)
+    return (fx, fy), mem
 
 
 def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float) -> tuple[float, float]:
@@ -540,15 +589,15 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
     state = memory if isinstance(memory, State) else State()
     mem, near = state.memory, state.near
     guarded, auto = safety.active(gains, body), gains.escape == "auto"
-    centres = [nb.at(k.tick, body.dt) for nb in k.neighbours] if (guarded or auto) and k.neighbours else []
+    centres = centres_at(k.neighbours, k.tick, body.dt) if (guarded or auto) and k.neighbours else []
     if auto:
-        mem = replace(mem, seen=gap.remember(mem.seen, k, gap.static_returns(body, k, centres), body.dt))
+        mem = evolve(mem, seen=gap.remember(mem.seen, k, gap.static_returns(body, k, centres), body.dt))
     if guarded:
         near = safety.recall(near, body, k, centres)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
     mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem)
-    (fx, fy), mem, _ = forces(gains, k, mem, body)
+    (fx, fy), mem = forces(gains, k, mem, body, goal, slot)
     if mem is not state.memory or near is not state.near:
         state = State(mem, near)
     if body.model == "unicycle":

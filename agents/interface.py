@@ -38,6 +38,7 @@ __all__ = [
     "Knowledge",
     "Neighbour",
     "box",
+    "centres_at",
     "finite",
     "fraction",
     "non_negative",
@@ -83,6 +84,16 @@ class Neighbour:
         """Where the broadcast puts the neighbour at `tick`: moved on by its velocity."""
         age = (tick - self.tick) * dt
         return self.x + self.vx * age, self.y + self.vy * age
+
+
+def centres_at(neighbours, tick: int, dt: float) -> list[tuple[float, float]]:
+    """`Neighbour.at` for each of `neighbours`, the same floats without a call apiece
+    (a law asks it of every neighbour every tick)."""
+    out = []
+    for nb in neighbours:
+        age = (tick - nb.tick) * dt
+        out.append((nb.x + nb.vx * age, nb.y + nb.vy * age))
+    return out
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict, deque
 
-from agents.interface import Body, Command, Knowledge, Neighbour
+from agents.interface import Body, Command, Knowledge, Neighbour, centres_at
 from swarmrt.core.channel import Radio, broadcast_period, broadcasts_at, radio_stats
 from swarmrt.core.messages import Cmd, Goal, Nbr, Sense
 from swarmrt.core.missions import goal_of, slot_of
@@ -188,8 +188,8 @@ class Onboard:
                 received_at[sender] = tick
         # Forget a neighbour not heard from for a while, counted from when its last
         # broadcast arrived (not when it was sent: with latency everything is old).
-        timeout = self.timeout_ticks
-        for i in [i for i, at in received_at.items() if tick - at >= timeout]:
+        stale = tick - self.timeout_ticks
+        for i in [i for i, at in received_at.items() if at <= stale]:
             del neighbours[i], received_at[i]
         self.last_tick = tick
         if self.upcoming:
@@ -198,26 +198,29 @@ class Onboard:
             self.resolve()
         _, goal, leader, mission, goal_radius, slot = self.resolved
         known_now = tuple(map(neighbours.__getitem__, sorted(neighbours)))
-        return Knowledge(
-            id=self.id,
-            role=self.role,
-            tick=tick,
-            t=sense.t,
-            x=sense.x,
-            y=sense.y,
-            theta=sense.theta,
-            vx=sense.vx,
-            vy=sense.vy,
-            obstacle_points=self.unexplained(self.sensed_points(sense), known_now, tick),
-            goal=goal,
-            leader=leader,
-            neighbours=known_now,
-            mission=mission,
-            goal_radius=goal_radius,
-            slot=slot,
-            ranges=tuple(sense.ranges),
-            bearings=tuple(sense.bearings),
-            rays=self.rays(sense),
+        points, rays = self.readings(sense)
+        if known_now:
+            points = self.unexplained(points, known_now, tick)
+        return Knowledge(  # positionally, in the order of its fields: this runs for every agent every tick
+            self.id,
+            self.role,
+            tick,
+            sense.t,
+            sense.x,
+            sense.y,
+            sense.theta,
+            sense.vx,
+            sense.vy,
+            points,
+            goal,
+            leader,
+            known_now,
+            mission,
+            goal_radius,
+            slot,
+            tuple(sense.ranges),
+            tuple(sense.bearings),
+            rays,
         )
 
     def resolve(self) -> None:
@@ -248,7 +251,8 @@ class Onboard:
         if command.note:
             self.notes.append(command.note)
         note = self.notes.popleft() if self.notes else None
-        return Cmd(knowledge.tick, self.id, [float(command.u[0]), float(command.u[1])]), note
+        u = command.u
+        return Cmd(knowledge.tick, self.id, [float(u[0]), float(u[1])]), note
 
     def due(self, sense: Sense) -> list[Nbr]:
         """The broadcasts that reach the controller at this tick, sorted by (id, seq)."""
@@ -267,29 +271,29 @@ class Onboard:
         """
         if self.ir_bodies == "obstacle":
             return points
-        return unexplained_points(points, [nb.at(tick, self.body.dt) for nb in neighbours], self.body.radius)
+        return unexplained_points(points, centres_at(neighbours, tick, self.body.dt), self.body.radius)
 
-    def sensed_points(self, sense: Sense) -> tuple[tuple[float, float], ...]:
-        """World-frame points of the IR returns, placed with the agent's own odometry."""
+    def readings(self, sense: Sense) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float, bool], ...]]:
+        """The IR returns as world-frame points, placed with the agent's own odometry, and
+        for the IR ring its rays in the world frame: (angle, reach from the centre,
+        returned), a ray that returned nothing reaching the sensor's range. One pass: a
+        returned ray's angle and reach are its point's bearing and distance."""
         radius, x, y, theta = self.body.radius, sense.x, sense.y, sense.theta
         cos, sin, inf = math.cos, math.sin, math.inf
-        points = []
+        ring = self.ir_range is not None
+        free = radius + self.ir_range if self.ir_range is not None else inf
+        points: list[tuple[float, float]] = []
+        rays: list[tuple[float, float, bool]] = []
         for r, b in zip(sense.ranges, sense.bearings):
+            a = theta + b
             if r != inf:
                 d = r + radius
-                a = theta + b
                 points.append((x + d * cos(a), y + d * sin(a)))
-        return tuple(points)
-
-    def rays(self, sense: Sense) -> tuple[tuple[float, float, bool], ...]:
-        """The IR ring's rays in the world frame: (angle, reach from the centre, returned)."""
-        if self.ir_range is None:
-            return ()
-        r = self.body.radius
-        return tuple(
-            (sense.theta + b, r + (d if d != math.inf else self.ir_range), d != math.inf)
-            for d, b in zip(sense.ranges, sense.bearings)
-        )
+                if ring:
+                    rays.append((a, d, True))
+            elif ring:
+                rays.append((a, free, False))
+        return tuple(points), tuple(rays)
 
     def counters(self) -> dict:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""
