@@ -76,13 +76,14 @@ def visible(seen: dict[Cell, int], k: Knowledge, window: float = WINDOW) -> list
     """Remembered points within `window` that no ray of this tick passes freely."""
     out = []
     w2 = (window / CELL) ** 2
-    cx, cy = k.x / CELL, k.y / CELL
+    x0, y0, rays = k.x, k.y, k.rays
+    cx, cy = x0 / CELL, y0 / CELL
     for ix, iy in seen:
         if (ix - cx) ** 2 + (iy - cy) ** 2 > w2:
             continue
         x, y = ix * CELL, iy * CELL
-        dx, dy = x - k.x, y - k.y
-        if not erased(k.rays, dx, dy, dx * dx + dy * dy):
+        dx, dy = x - x0, y - y0
+        if not erased(rays, dx, dy, dx * dx + dy * dy):
             out.append((x, y))
     return out
 
@@ -96,12 +97,13 @@ Span = tuple[float, float, Point]  # (start angle, end angle, the point that blo
 def blocked(x: float, y: float, points, clearance: float) -> list[Span]:
     """The directions each point blocks: its bearing +- asin(clearance / d)."""
     out = []
+    hypot, asin, atan2 = math.hypot, math.asin, math.atan2
     for ox, oy in points:
-        d = math.hypot(ox - x, oy - y)
+        d = hypot(ox - x, oy - y)
         if d < 1e-9:
             continue
-        half = math.asin(min(1.0, clearance / d))
-        bearing = math.atan2(oy - y, ox - x)
+        half = asin(min(1.0, clearance / d))
+        bearing = atan2(oy - y, ox - x)
         out.append((bearing - half, bearing + half, (ox, oy)))
     return out
 
@@ -128,9 +130,11 @@ def valleys(intervals: list[Span]) -> list[Valley]:
     """The free directions left between the blocked intervals, counter-clockwise."""
     if not intervals:
         return [Valley(-math.pi, TWO_PI, None, None)]
-    if any(hi - lo >= math.pi - 1e-12 for lo, hi, _ in intervals):
-        return []  # a point inside the clearance blocks a half-plane or more: no way on
-    spans = sorted((lo % TWO_PI, lo % TWO_PI + (hi - lo), p) for lo, hi, p in intervals)
+    half_plane = math.pi - 1e-12
+    for lo, hi, _ in intervals:
+        if hi - lo >= half_plane:
+            return []  # a point inside the clearance blocks a half-plane or more: no way on
+    spans = sorted([(lo % TWO_PI, lo % TWO_PI + (hi - lo), p) for lo, hi, p in intervals])
     merged: list[list] = []  # [lo, hi, point at lo, point at hi], lo in [0, 2 pi)
     for lo, hi, p in spans:
         if merged and lo <= merged[-1][1]:

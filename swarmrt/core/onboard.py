@@ -101,6 +101,7 @@ class Onboard:
         self.ir_range = cfg.sensors.range if cfg.sensors.model == "ir_ring" else None
         self.timeout_ticks = max(self.period, round(NEIGHBOUR_TIMEOUT / cfg.world.dt))
         self.received_at: dict[int, int] = {}  # the tick each neighbour's last broadcast arrived
+        self.sweep_at = 0  # no neighbour is forgotten before this tick (the oldest arrival + the timeout, or less)
         self.goal: Goal | None = None  # the goal in force
         self.upcoming: list[Goal] = []  # goals received before the tick they apply from
         self.reported = -1  # goal_id whose arrival this agent reported
@@ -187,10 +188,16 @@ class Onboard:
                 neighbours[sender] = record
                 received_at[sender] = tick
         # Forget a neighbour not heard from for a while, counted from when its last
-        # broadcast arrived (not when it was sent: with latency everything is old).
-        stale = tick - self.timeout_ticks
-        for i in [i for i, at in received_at.items() if at <= stale]:
-            del neighbours[i], received_at[i]
+        # broadcast arrived (not when it was sent: with latency everything is old). None is
+        # that old before `sweep_at` (the oldest arrival's tick + the timeout, or less).
+        timeout = self.timeout_ticks
+        if tick + timeout < self.sweep_at:  # a tick before the last (never in a run): its arrivals keep the bound
+            self.sweep_at = tick + timeout
+        if tick >= self.sweep_at:
+            stale = tick - timeout
+            for i in [i for i, at in received_at.items() if at <= stale]:
+                del neighbours[i], received_at[i]
+            self.sweep_at = min(received_at.values(), default=tick) + timeout
         self.last_tick = tick
         if self.upcoming:
             self.activate(tick)
