@@ -150,18 +150,21 @@ def accel_constraints(
     x, y, vx, vy = k.x, k.y, k.vx, k.vy
     out = []
     slack = limit / rate
-    closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
-    receding2 = binding_reach(0.0, reach, brake, rate, slack)
     remembered = [p[:2] for p in near.values() if p[2] != k.tick] if near else ()
-    for ox, oy in chain(k.obstacle_points, remembered) if remembered else k.obstacle_points:
-        dx, dy = x - ox, y - oy
-        d2 = dx * dx + dy * dy
-        if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
-            c = barrier(dx, dy, vx, vy, reach, brake, rate, 1.0)
-            if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
-                out.append(c)
-                if kept_by is not None:
-                    return out
+    if remembered or k.obstacle_points:  # (the reaches only for points to test)
+        closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
+        receding2 = binding_reach(0.0, reach, brake, rate, slack)
+        for ox, oy in chain(k.obstacle_points, remembered) if remembered else k.obstacle_points:
+            dx, dy = x - ox, y - oy
+            d2 = dx * dx + dy * dy
+            if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
+                c = barrier(dx, dy, vx, vy, reach, brake, rate, 1.0)
+                if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
+                    out.append(c)
+                    if kept_by is not None:
+                        return out
+    if not centres:
+        return out
     pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
     receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
     for (ox, oy), nb in zip(centres, k.neighbours):
