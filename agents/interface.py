@@ -82,13 +82,13 @@ class Neighbour:
 
     def at(self, tick: int, dt: float) -> tuple[float, float]:
         """Where the broadcast puts the neighbour at `tick`: moved on by its velocity."""
-        age = (tick - self.tick) * dt
-        return self.x + self.vx * age, self.y + self.vy * age
+        return centres_at((self,), tick, dt)[0]
 
 
 def centres_at(neighbours, tick: int, dt: float) -> list[tuple[float, float]]:
-    """`Neighbour.at` for each of `neighbours`, the same floats without a call apiece
-    (a law asks it of every neighbour every tick)."""
+    """Where each broadcast of `neighbours` puts its sender at `tick`, moved on by its
+    velocity (`Neighbour.at` of each, without a call apiece: a law asks it of every
+    neighbour every tick)."""
     out = []
     for nb in neighbours:
         age = (tick - nb.tick) * dt
