@@ -6,6 +6,7 @@ import math
 import typing
 
 import msgpack
+import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -29,8 +30,18 @@ from swarmrt.core.messages import (
     decode,
     encode,
     json_schema,
+    message_fields,
     to_dict,
 )
+
+
+def names(cls) -> list[str]:
+    return [name for name, _ in message_fields(cls)]
+
+
+def required(cls) -> list[str]:
+    return [name for name, default in message_fields(cls) if default is msgspec.NODEFAULT]
+
 
 BROADCAST = Nbr(
     id=3,
@@ -125,7 +136,7 @@ def test_round_trip(cls):
     assert type(back) is cls
     assert back == msg
     plain = to_dict(back)
-    assert list(plain) == [f.name for f in dataclasses.fields(cls)]
+    assert list(plain) == names(cls)
     assert json.loads(json.dumps(plain)) == plain  # plain data, nested messages as maps too
 
 
@@ -134,7 +145,7 @@ ROW = [3, 100, 7, 1.0, 2.0, -0.5, 0.5, 0.75, "leader", {"note": [1, 2], "k": 1.5
 
 def test_nested_messages_travel_as_arrays_of_their_fields_without_a_version():
     data = msgpack.unpackb(encode(SAMPLES[Cmd]), raw=False)
-    assert data["nbr"] == ROW == [getattr(BROADCAST, f.name) for f in dataclasses.fields(Nbr)]
+    assert data["nbr"] == ROW == [getattr(BROADCAST, name) for name in names(Nbr)]
     assert msgpack.unpackb(encode(SAMPLES[Sense]), raw=False)["nbr"][0] == [
         0,
         6,
@@ -150,7 +161,7 @@ def test_nested_messages_travel_as_arrays_of_their_fields_without_a_version():
     sense = decode(Sense, encode(SAMPLES[Sense]))
     assert [type(m) for m in sense.nbr] == [Nbr, Nbr] and sense.nbr[1].payload == {"k": 1}
     # A row may leave out trailing fields that have defaults, and carry more (a newer sender's).
-    assert decode(Cmd, raw(Cmd, nbr=ROW[:-1])).nbr == dataclasses.replace(BROADCAST, payload={})
+    assert decode(Cmd, raw(Cmd, nbr=ROW[:-1])).nbr == msgspec.structs.replace(BROADCAST, payload={})
     assert decode(Cmd, raw(Cmd, nbr=[*ROW, "later"])).nbr == BROADCAST
     # Without them (the direct radio, or a log written before the medium) the defaults apply.
     assert decode(Sense, raw(Sense, nbr=None)).nbr == []
@@ -192,7 +203,7 @@ def test_payload_is_a_msgpack_map_with_the_schema_version(cls):
     data = msgpack.unpackb(encode(SAMPLES[cls]), raw=False)
     assert type(data) is dict
     assert data["v"] == SCHEMA_VERSION == 1
-    assert set(data) == {"v", *(f.name for f in dataclasses.fields(cls))}
+    assert set(data) == {"v", *names(cls)}
 
 
 def test_optional_and_default_fields():
@@ -257,12 +268,7 @@ def test_wrong_schema_version_is_rejected(version):
         decode(Tick, msgpack.packb(data))
 
 
-REQUIRED = [
-    (cls, f.name)
-    for cls in MESSAGE_TYPES
-    for f in dataclasses.fields(cls)
-    if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-]
+REQUIRED = [(cls, name) for cls in MESSAGE_TYPES for name in required(cls)]
 
 
 @pytest.mark.parametrize("cls, name", REQUIRED, ids=[f"{c.__name__}.{n}" for c, n in REQUIRED])
@@ -403,9 +409,9 @@ msgpack_values = st.recursive(
 @settings(max_examples=400, deadline=None)
 @given(cls=st.sampled_from(MESSAGE_TYPES), data=st.data())
 def test_random_maps_with_the_right_version_only_ever_raise_rejected(cls, data):
-    names = [f.name for f in dataclasses.fields(cls)]
-    keys = st.sampled_from(names) | st.text(max_size=6)
-    mapping = data.draw(st.dictionaries(keys, msgpack_values, max_size=len(names) + 2))
+    fields = names(cls)
+    keys = st.sampled_from(fields) | st.text(max_size=6)
+    mapping = data.draw(st.dictionaries(keys, msgpack_values, max_size=len(fields) + 2))
     mapping["v"] = SCHEMA_VERSION
     try:
         msg = decode(cls, msgpack.packb(mapping, use_bin_type=True))
@@ -473,15 +479,9 @@ def test_json_schema_describes_the_payload(cls):
     assert schema["$schema"].startswith("https://json-schema.org/")
     assert schema["type"] == "object"
     assert cls.__name__ in schema["title"]
-    fields = [f.name for f in dataclasses.fields(cls)]
-    assert set(schema["properties"]) == {"v", *fields}
+    assert set(schema["properties"]) == {"v", *names(cls)}
     assert schema["properties"]["v"] == {"const": SCHEMA_VERSION}
-    required = {
-        f.name
-        for f in dataclasses.fields(cls)
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-    }
-    assert set(schema["required"]) == {"v", *required}
+    assert set(schema["required"]) == {"v", *required(cls)}
     for name, prop in schema["properties"].items():
         assert prop, name
     data = msgpack.unpackb(encode(SAMPLES[cls]), raw=False)
@@ -504,7 +504,7 @@ def test_json_schema_field_types():
     carried = json_schema(Cmd)["properties"]["nbr"]["anyOf"]
     nested = next(s for s in carried if s.get("type") == "array")
     nbr = json_schema(Nbr)
-    assert nested["prefixItems"] == [nbr["properties"][f.name] for f in dataclasses.fields(Nbr)]
+    assert nested["prefixItems"] == [nbr["properties"][name] for name in names(Nbr)]
     assert nested["minItems"] == len(nbr["required"]) - 1  # all but v
     assert {"type": "null"} in carried
     assert json_schema(Sense)["properties"]["nbr"] == {"type": "array", "items": nested}

@@ -55,6 +55,8 @@ import operator
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
+import msgspec
+
 from swarmrt.core.messages import Nbr, encode
 from swarmrt.core.schema import CommsSection
 
@@ -162,7 +164,7 @@ def bandwidth_admits(seq: int, size: int, bandwidth: float, interval: float) -> 
 
 def frame_size(msg: Nbr) -> int:
     """Bytes a broadcast costs the sender's bandwidth: its encoding with seq and tick at full width."""
-    return len(encode(dataclasses.replace(msg, seq=FULL_WIDTH, tick=FULL_WIDTH)))
+    return len(encode(msgspec.structs.replace(msg, seq=FULL_WIDTH, tick=FULL_WIDTH)))
 
 
 def live_key(key) -> str:

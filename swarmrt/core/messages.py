@@ -7,6 +7,9 @@ A field may hold another message (the radio medium's broadcasts ride in `Cmd` an
 `Sense`): it travels as an array of that message's fields in order, without `v`, checked
 the same way (an array because a sense carries one per neighbour: no key names to pack,
 send and unpack each time).
+
+msgspec packs and checks in C, from the types' hints: an agent and the world handle a
+sense and a command per agent per tick, and the pure-Python checks were most of that.
 """
 
 from __future__ import annotations
@@ -15,10 +18,11 @@ import dataclasses
 import hmac
 import math
 import operator
+import re
 import typing
 from dataclasses import dataclass, field
 
-import msgpack
+import msgspec
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD = 64 * 1024
@@ -41,8 +45,9 @@ class Tick:
     t: float
 
 
-@dataclass(slots=True)
-class Nbr:
+# A msgspec Struct, not a dataclass like the others: a sense carries one per neighbour,
+# as the array of its fields, and a Struct packs to and is checked from that array in C.
+class Nbr(msgspec.Struct, array_like=True):
     """An agent's radio broadcast: what its neighbours may learn about it."""
 
     id: int
@@ -54,7 +59,7 @@ class Nbr:
     vy: float
     heading: float
     role: str
-    payload: dict = field(default_factory=dict)
+    payload: dict = {}
 
 
 @dataclass(slots=True)
@@ -174,71 +179,68 @@ class Ctl:
 MESSAGE_TYPES = (Tick, Sense, Cmd, Nbr, Goal, Truth, WorldInfo, Event, Stats, Ctl)
 
 
-def _checker(tp) -> typing.Callable[[object], bool]:
-    """A fast predicate for values of a field type, built once per field."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, type(int | None)):
-        inner = [_checker(a) for a in args if a is not type(None)]
-        return lambda v: v is None or any(c(v) for c in inner)
-    if tp is float:
-        return lambda v: (type(v) is float) or (type(v) is int)
-    if tp is int:
-        return lambda v: type(v) is int
-    if tp is str:
-        return lambda v: type(v) is str
-    if tp is bool:
-        return lambda v: type(v) is bool
-    if tp is dict:
-        return lambda v: type(v) is dict
-    if origin is list and args[0] in _SCALARS:  # e.g. a sense's ranges: one C-level pass over the types
-        allowed = _SCALARS[args[0]]
-        return lambda v: type(v) is list and allowed.issuperset(map(type, v))
-    if origin is list:
-        item = _checker(args[0])
-        return lambda v: type(v) is list and all(item(x) for x in v)
-    raise TypeError(f"no checker for {tp}")
+def message_fields(cls) -> list[tuple[str, typing.Any]]:
+    """(name, default) of a message type's fields in order: `msgspec.NODEFAULT` for a
+    required field, else a `msgspec.field` with its default (or default factory)."""
+    if issubclass(cls, msgspec.Struct):
+        return [
+            (f.name, msgspec.NODEFAULT)
+            if f.required
+            else (f.name, msgspec.field(default_factory=f.default_factory))
+            if f.default_factory is not msgspec.NODEFAULT
+            else (f.name, msgspec.field(default=f.default))
+            for f in msgspec.structs.fields(cls)
+        ]
+    return [
+        (f.name, msgspec.field(default_factory=f.default_factory))
+        if f.default_factory is not dataclasses.MISSING
+        else (f.name, msgspec.NODEFAULT if f.default is dataclasses.MISSING else msgspec.field(default=f.default))
+        for f in dataclasses.fields(cls)
+    ]
 
 
-_SCALARS = {float: frozenset((float, int)), int: frozenset((int,)), str: frozenset((str,)), bool: frozenset((bool,))}
+def _plain(obj):
+    """What msgspec does not pack but msgpack did, as its base type (numpy's float64 is a float)."""
+    for base in (float, int, str):
+        if isinstance(obj, base):
+            return base(obj)
+    raise TypeError(f"cannot encode a {type(obj).__name__}")
 
 
-def _nested(tp) -> tuple[type, bool] | None:
-    """(message type, is a list) for a field that holds messages: `M`, `M | None` or `list[M]`."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, type(int | None)):
-        inner = [a for a in args if a is not type(None)]
-        return _nested(inner[0]) if len(inner) == 1 else None
-    if origin is list:
-        item = _nested(args[0])
-        return (item[0], True) if item and not item[1] else None
-    return (tp, False) if isinstance(tp, type) and dataclasses.is_dataclass(tp) else None
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_plain)
+_PATH = re.compile(r" - at `\$\.(\w+)(.*)`$")
+_INDEX = re.compile(r"\[\d+\]")
 
 
 class _Codec:
     """Encoder and decoder of one message type.
 
-    The decoders are generated once per type (`_compile`): every field's check inline,
-    with no call per field, because a sense carries a decoded broadcast per neighbour.
+    A payload decodes in one C pass into a Struct of `v` and the type's fields (its
+    hints, a nested message as its own array-like Struct), which the type is built from.
     """
 
     def __init__(self, cls):
         self.cls = cls
         self.name = cls.__name__.lower()
         hints = typing.get_type_hints(cls)
-        self.fields = tuple(f.name for f in dataclasses.fields(cls))
-        self.required = tuple(
-            f.name
-            for f in dataclasses.fields(cls)
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        )
-        nested = {name: _nested(hints[name]) for name in self.fields}
-        self.nested = tuple((name, *n) for name, n in nested.items() if n is not None)  # (name, type, is a list)
-        self.optional = {name for name, *_ in self.nested if type(None) in typing.get_args(hints[name])}
+        spec = message_fields(cls)
+        self.fields = tuple(name for name, _ in spec)
+        self.required = tuple(name for name, default in spec if default is msgspec.NODEFAULT)
+        self.nested = tuple((name, *n) for name in self.fields if (n := _nested(hints[name])) is not None)
         self.values = operator.attrgetter(*self.fields)
-        self.packer = msgpack.Packer(use_bin_type=True)
         self.max_payload = SWARM_PAYLOAD if cls in (Truth, WorldInfo) else MAX_PAYLOAD
-        self.from_map = self._compile(hints, rows=False)
-        self.from_row = self._compile(hints, rows=True)
+        wire = msgspec.defstruct(
+            f"{cls.__name__}Payload",
+            [
+                ("v", int),
+                *(
+                    (name, hints[name]) if default is msgspec.NODEFAULT else (name, hints[name], default)
+                    for name, default in spec
+                ),
+            ],
+            gc=False,  # lives only until the message is built
+        )
+        self.decoder = msgspec.msgpack.Decoder(wire)
 
     def as_map(self, msg) -> dict:
         """The fields of `msg` by name, with nested messages as maps of theirs."""
@@ -253,88 +255,55 @@ class _Codec:
     def encode(self, msg) -> bytes:
         data: dict[str, typing.Any] = {"v": SCHEMA_VERSION}
         data.update(zip(self.fields, self.values(msg)))
-        for name, cls, many in self.nested:
-            value = data[name]
-            if value is not None:
-                row = _CODECS[cls].values
-                data[name] = [row(m) for m in value] if many else row(value)
-        return self.packer.pack(data)
+        return _ENCODER.encode(data)  # a nested message (a Struct) packs as the array of its fields
 
     def decode(self, payload: bytes):
         if len(payload) > self.max_payload:
             raise Rejected(f"{self.name}: payload of {len(payload)} bytes exceeds {self.max_payload}")
         try:
-            data = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-        except Exception as exc:  # msgpack raises several unrelated types for bad bytes
+            wire = self.decoder.decode(payload)
+        except msgspec.ValidationError as exc:
+            raise Rejected(self.reason(payload, str(exc))) from None
+        except Exception as exc:  # msgspec.DecodeError, or a RecursionError for absurd nesting
             raise Rejected(f"{self.name}: not msgpack ({type(exc).__name__})") from None
+        if wire.v != SCHEMA_VERSION:
+            raise Rejected(f"{self.name}: schema version {wire.v!r}, expected {SCHEMA_VERSION}")
+        return self.cls(*self.values(wire))
+
+    def reason(self, payload: bytes, error: str) -> str:
+        """Why a payload that is msgpack is not this message: not a map, then the version
+        (a newer sender's fields may differ), then the first bad field by name."""
+        try:
+            data = msgspec.msgpack.decode(payload)
+        except Exception as exc:
+            return f"{self.name}: not msgpack ({type(exc).__name__})"
         if type(data) is not dict:
-            raise Rejected(f"{self.name}: not a map")
+            return f"{self.name}: not a map"
         if type(data.get("v")) is not int or data["v"] != SCHEMA_VERSION:  # True == 1.0 == 1 in Python
-            raise Rejected(f"{self.name}: schema version {data.get('v')!r}, expected {SCHEMA_VERSION}")
-        return self.from_map(data)
+            return f"{self.name}: schema version {data.get('v')!r}, expected {SCHEMA_VERSION}"
+        path = _PATH.search(error)
+        if path is None:
+            missing = error.removeprefix("Object missing required field `").rstrip("`")
+            if missing in self.fields:
+                return f"{self.name}: field {missing!r} missing"
+            return f"{self.name}: {error}"
+        name, inner = path.groups()
+        if not inner:
+            return f"{self.name}: field {name!r} has a bad value"
+        # Inside a nested message or a list: the item's index left out, so that reasons stay few.
+        return f"{self.name}: field {name!r} has a bad value ({_INDEX.sub('[]', error)})"
 
-    def nested_value(self, value, many: bool):
-        """A nested field's value (not None): a list of messages, or one message, from rows."""
-        if many:
-            if type(value) is not list:
-                raise Rejected(f"{self.name}: not a list")
-            return [self.from_row(row) for row in value]
-        return self.from_row(value)
 
-    def _compile(self, hints: dict, rows: bool) -> typing.Callable:
-        """`from_map(data)` (a map of fields by name; unknown keys are ignored) or, with
-        `rows`, `from_row(row)` (the fields in order; trailing ones may be left out if
-        they have defaults, and extra ones are ignored). Rejected names the first bad field."""
-        exact = {
-            int: "type(v) is not int",
-            str: "type(v) is not str",
-            bool: "type(v) is not bool",
-            dict: "type(v) is not dict",
-            float: "type(v) is not float and type(v) is not int",
-        }
-        env = {"Rejected": Rejected, "MISSING": dataclasses.MISSING, "cls": self.cls, "codec_of": lambda c: _CODECS[c]}
-        nested = {name: (cls, many) for name, cls, many in self.nested}
-        positional = rows and not nested  # the checked row is the constructor's arguments
-        if rows:
-            lines = [
-                "def read(data):",
-                "    if type(data) is not list:",
-                f"        raise Rejected({self.name + ': not a list of fields'!r})",
-                "    n = len(data)",
-                "    values = {}",
-            ]
-        else:
-            lines = ["def read(data):", "    values = {}"]
-        for i, name in enumerate(self.fields):
-            bad = f"{self.name}: field {name!r} has a bad value"
-            get = f"data[{i}] if n > {i} else MISSING" if rows else f"data.get({name!r}, MISSING)"
-            lines += [f"    v = {get}", "    if v is not MISSING:"]
-            if name in nested:
-                cls, many = nested[name]
-                env[f"nested_{i}"] = cls
-                absent = "v is None" if name in self.optional else "False"
-                lines += [
-                    f"        if {absent}:",
-                    f"            values[{name!r}] = None",
-                    "        else:",
-                    "            try:",
-                    f"                values[{name!r}] = codec_of(nested_{i}).nested_value(v, {many})",
-                    "            except Rejected as exc:  # counted as this message's bad field, like any other",
-                    f"                raise Rejected({bad!r} + f' ({{exc}})') from None",
-                ]
-            else:
-                test = exact.get(hints[name])
-                if test is None:
-                    env[f"check_{i}"] = _checker(hints[name])
-                    test = f"not check_{i}(v)"
-                lines += [f"        if {test}:", f"            raise Rejected({bad!r})"]
-                if not positional:
-                    lines.append(f"        values[{name!r}] = v")
-            if name in self.required:
-                lines += ["    else:", f"        raise Rejected({f'{self.name}: field {name!r} missing'!r})"]
-        lines.append(f"    return cls(*data[:{len(self.fields)}])" if positional else "    return cls(**values)")
-        exec("\n".join(lines), env)  # noqa: S102 - the source is built above from the dataclass's own fields
-        return env["read"]
+def _nested(tp) -> tuple[type, bool] | None:
+    """(message type, is a list) for a field that holds messages: `M`, `M | None` or `list[M]`."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, type(int | None)):
+        inner = [a for a in args if a is not type(None)]
+        return _nested(inner[0]) if len(inner) == 1 else None
+    if origin is list:
+        item = _nested(args[0])
+        return (item[0], True) if item and not item[1] else None
+    return (tp, False) if tp in MESSAGE_TYPES else None
 
 
 _CODECS = {cls: _Codec(cls) for cls in MESSAGE_TYPES}

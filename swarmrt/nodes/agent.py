@@ -150,6 +150,7 @@ class AgentProcess:
         self.msgs_in = 0  # senses and goals the transport delivered (broadcasts: Cells.received)
         self.cpu_at_tick0: float | None = None  # CPU time when the first sense came: the ticks' own is what follows
         self.last_tick = -1
+        self.cmd_out = self.bus.publisher(self.keys.cmd(self.id))  # declared before the first tick, not in it
 
     def run(self) -> int:
         node, keys = self.node, self.keys
@@ -257,7 +258,7 @@ class AgentProcess:
             cmd, note = brain.decide(sense)
         if cells is None:
             cmd.nbr = nbr  # the medium: the world carries it
-        self.bus.put(self.keys.cmd(self.id), encode(cmd))
+        self.cmd_out.put(encode(cmd))
         self.cmd_sent += 1
         if note:
             self.node.emit(Event(sense.tick, sense.t, note, f"agent/{self.id}", "info", {"id": self.id}))

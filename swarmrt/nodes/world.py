@@ -43,7 +43,7 @@ class WorldProcess:
         self.late_commands = 0
         self.refused_commands = 0
         self.sent = {"truth": 0, "tick": 0, "sense": 0}  # per-topic puts, for stats (a log's counts must match them)
-        self.sense_keys = [self.keys.sense(i) for i in range(self.model.n)]
+        self.sense_out = [self.bus.publisher(self.keys.sense(i)) for i in range(self.model.n)]
         self.last_stats = 0.0
         self.info_payload = encode(self.model.info())
         self.lock = threading.Lock()
@@ -166,7 +166,7 @@ class WorldProcess:
         for sense in senses:  # each goes out as soon as it is ready: its agent starts while the others wait
             if medium is not None:
                 medium.deliver(sense)
-            bus.put(self.sense_keys[sense.id], encode(sense))
+            self.sense_out[sense.id].put(encode(sense))
         sent = self.sent
         sent["truth"] += 1
         sent["tick"] += 1

@@ -37,7 +37,7 @@ PRELOAD = [
     "swarmrt.transport.process",
     "zenoh",
     "numpy",
-    "msgpack",
+    "msgspec",
     "swarmrt.transport.bus",
     "swarmrt.core.messages",
     "swarmrt.core.onboard",
