@@ -155,7 +155,7 @@ class AgentProcess:
     def run(self) -> int:
         node, keys = self.node, self.keys
         if self.cells is None and self.lockstep:  # nothing else arrives per tick: answer from the transport's thread
-            self.bus.subscribe(keys.sense(self.id), lambda key, payload: self.on_sense_payload(payload))
+            self.bus.subscribe_payloads(keys.sense(self.id), self.on_sense_payload)
         else:
             node.listen(keys.sense(self.id), "sense")
         node.listen(keys.goal, "goal")

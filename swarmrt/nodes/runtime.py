@@ -76,7 +76,7 @@ class Node:
 
     def listen(self, key: str, kind: str) -> None:
         """Post every sample on `key` as (`kind`, payload)."""
-        self.bus.subscribe(key, lambda k, payload: self.post(kind, payload))
+        self.bus.subscribe_payloads(key, lambda payload: self.post(kind, payload))
 
     def listen_ctl(self) -> None:
         self.listen(self.keys.ctl, "ctl")

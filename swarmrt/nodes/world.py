@@ -55,7 +55,7 @@ class WorldProcess:
     def run(self) -> int:
         node, bus, keys = self.node, self.bus, self.keys
         node.wake = self.wake
-        bus.subscribe(keys.cmd_all, self.on_cmd)
+        bus.subscribe_payloads(keys.cmd_all, self.on_cmd)
         node.listen_ctl()
         node.order("start", lambda ctl: setattr(self, "started", True))
         node.order("stop", lambda ctl: setattr(self, "stopping", True))
@@ -86,7 +86,7 @@ class WorldProcess:
         with self.lock:
             self.all_answered.notify()
 
-    def on_cmd(self, key: str, payload: bytes) -> None:
+    def on_cmd(self, payload: bytes) -> None:
         """Transport thread: take a command for the current tick; wake the loop on the last."""
         cmd = self.bus.decode(Cmd, payload)
         if cmd is None:

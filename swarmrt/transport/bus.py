@@ -174,10 +174,16 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
-        self._audit("subscribe", key)
-        sub = self.session.declare_subscriber(key, zenoh.handlers.Callback(self._guard(on_sample), indirect=not direct))
-        self._declared.append(sub)
-        return sub
+        return self._declare_subscriber(key, on_sample, direct)
+
+    def subscribe_payloads(self, key: str, callback: typing.Callable[[bytes], None], direct: bool = True):
+        """Like `subscribe`, for a callback that needs no key: `callback(payload)`. The
+        hot paths (senses, commands, a node's inbox) then never turn a key into a str."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(sample.payload.to_bytes())
+
+        return self._declare_subscriber(key, on_sample, direct)
 
     def subscribe_samples(self, key: str, callback: typing.Callable[[str, bytes, int], None], direct: bool = False):
         """Like `subscribe`, with the sample's timestamp: `callback(key, payload, stamp_ns)`.
@@ -195,6 +201,9 @@ class Bus:
             stamp = ts.get_time_as_ntp64().as_nanos() if ts is not None else 0
             callback(str(sample.key_expr), sample.payload.to_bytes(), stamp)
 
+        return self._declare_subscriber(key, on_sample, direct)
+
+    def _declare_subscriber(self, key: str, on_sample: typing.Callable[[zenoh.Sample], None], direct: bool):
         self._audit("subscribe", key)
         sub = self.session.declare_subscriber(key, zenoh.handlers.Callback(self._guard(on_sample), indirect=not direct))
         self._declared.append(sub)
