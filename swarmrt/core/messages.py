@@ -183,19 +183,16 @@ def message_fields(cls) -> list[tuple[str, typing.Any]]:
     """(name, default) of a message type's fields in order: `msgspec.NODEFAULT` for a
     required field, else a `msgspec.field` with its default (or default factory)."""
     if issubclass(cls, msgspec.Struct):
-        return [
-            (f.name, msgspec.NODEFAULT)
-            if f.required
-            else (f.name, msgspec.field(default_factory=f.default_factory))
-            if f.default_factory is not msgspec.NODEFAULT
-            else (f.name, msgspec.field(default=f.default))
-            for f in msgspec.structs.fields(cls)
-        ]
+        found = [(f.name, f.default, f.default_factory) for f in msgspec.structs.fields(cls)]
+        none: typing.Any = msgspec.NODEFAULT
+    else:
+        found = [(f.name, f.default, f.default_factory) for f in dataclasses.fields(cls)]
+        none = dataclasses.MISSING
     return [
-        (f.name, msgspec.field(default_factory=f.default_factory))
-        if f.default_factory is not dataclasses.MISSING
-        else (f.name, msgspec.NODEFAULT if f.default is dataclasses.MISSING else msgspec.field(default=f.default))
-        for f in dataclasses.fields(cls)
+        (name, msgspec.field(default_factory=factory))
+        if factory is not none
+        else (name, msgspec.NODEFAULT if default is none else msgspec.field(default=default))
+        for name, default, factory in found
     ]
 
 
