@@ -43,7 +43,7 @@ class WorldProcess:
         self.late_commands = 0
         self.refused_commands = 0
         self.sent = {"truth": 0, "tick": 0, "sense": 0}  # per-topic puts, for stats (a log's counts must match them)
-        self.sense_keys = [self.keys.sense(i) for i in range(self.model.n)]
+        self.sense_out = [self.bus.publisher(self.keys.sense(i)) for i in range(self.model.n)]
         self.last_stats = 0.0
         self.info_payload = encode(self.model.info())
         self.lock = threading.Lock()
@@ -55,7 +55,7 @@ class WorldProcess:
     def run(self) -> int:
         node, bus, keys = self.node, self.bus, self.keys
         node.wake = self.wake
-        bus.subscribe(keys.cmd_all, self.on_cmd)
+        bus.subscribe_payloads(keys.cmd_all, self.on_cmd)
         node.listen_ctl()
         node.order("start", lambda ctl: setattr(self, "started", True))
         node.order("stop", lambda ctl: setattr(self, "stopping", True))
@@ -86,7 +86,7 @@ class WorldProcess:
         with self.lock:
             self.all_answered.notify()
 
-    def on_cmd(self, key: str, payload: bytes) -> None:
+    def on_cmd(self, payload: bytes) -> None:
         """Transport thread: take a command for the current tick; wake the loop on the last."""
         cmd = self.bus.decode(Cmd, payload)
         if cmd is None:
@@ -165,7 +165,7 @@ class WorldProcess:
                 medium.open_tick(m.tick, m.in_range)
             medium.deliver(senses)  # every receiver's radio at once, a few array operations
         for sense in senses:  # each goes out as soon as it is ready: its agent starts while the others wait
-            bus.put(self.sense_keys[sense.id], encode(sense))
+            self.sense_out[sense.id].put(encode(sense))
         sent = self.sent
         sent["truth"] += 1
         sent["tick"] += 1
