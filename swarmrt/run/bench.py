@@ -30,7 +30,9 @@ from swarmrt.core.schema import WorldConfig
 from swarmrt.run.bare import bare_loop
 from swarmrt.run.inprocess import InprocessRun
 
-MEMORY_SAMPLE_PERIOD = 0.2  # s
+# s: reading every agent's smaps_rollup costs ~0.2 ms each, CPU the pipeline under test then lacks
+# (the bare loop pays nothing alike): often until the agents are up, then seldom.
+MEMORY_FIRST_PERIOD, MEMORY_SAMPLE_PERIOD = 0.2, 2.0
 
 
 def scale_world(cfg: WorldConfig, scale: float) -> WorldConfig:
@@ -96,7 +98,7 @@ class MemorySampler(threading.Thread):
         self.done = threading.Event()
 
     def run(self) -> None:
-        while not self.done.wait(MEMORY_SAMPLE_PERIOD):
+        while not self.done.wait(MEMORY_SAMPLE_PERIOD if self.readings else MEMORY_FIRST_PERIOD):
             try:
                 rows = json.loads(self.path.read_text())
             except (OSError, json.JSONDecodeError):
