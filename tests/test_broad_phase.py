@@ -210,6 +210,30 @@ def test_cell_lists_find_every_box_within_reach(boxes, points, reach, cell):
     assert list(zip(query[order].tolist(), item[order].tolist())) == sorted(found)
 
 
+@EXAMPLES
+@given(
+    BOXES,
+    st.lists(st.tuples(coordinate(-8, 8), coordinate(-8, 8)), max_size=20),
+    coordinate(0.0, 3.0),
+    coordinate(0.0, 4.0),
+)
+def test_the_cell_table_and_the_sorted_keys_find_the_same_candidates(boxes, points, reach, cell):
+    """A grid of few cells per item looks its cells up in a table: the same pairs, in the same order."""
+    boxes = np.array([(x, y, x + w, y + h) for x, y, w, h in boxes])
+    found = []
+    saved = grid.DENSE_PER_ITEM
+    try:
+        for dense in (0, 1000):  # never a table; one for all but the finest grids
+            grid.DENSE_PER_ITEM = dense
+            with broad_phase(0):
+                for cells in (CellLists(boxes, cell), CellLists.of_points(boxes[:, :2], cell)):
+                    found += [np.concatenate(cells.near(ref.as_array(points), reach))]
+    finally:
+        grid.DENSE_PER_ITEM = saved
+    half = len(found) // 2
+    assert all(np.array_equal(a, b) for a, b in zip(found[:half], found[half:]))
+
+
 def random_world(n: int, seed: int) -> str:
     rng = np.random.default_rng(seed)
     obstacles = "".join(

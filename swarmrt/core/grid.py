@@ -18,6 +18,7 @@ MAX_CELLS = 1 << 20  # cells per axis at most, so (ix, iy) packs into one int64 
 SLACK = 1e-6  # queries grow by this fraction of the grid's span: rounding never loses a candidate
 SMALL = 1 << 16  # up to this many query-item pairs, test them all at once: cheaper than cells
 FILED_PER_ITEM = 64  # a grid files at most this many cells per item on average (big boxes coarsen it)
+DENSE_PER_ITEM = 16  # up to this many cells per item, a table of every cell finds a query's cells
 
 
 def ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -53,6 +54,7 @@ class CellLists:
         self._cell = float(cell)
         self._built = False
         self._points = False  # items are points: no box test after the cells (callers test exactly)
+        self._slot: np.ndarray | None = None  # cell key -> its index in keys (-1: empty), if few cells
         self.origin = self.boxes[:, :2].min(axis=0) if self.count else np.zeros(2)
         self.extent = self.boxes[:, 2:].max(axis=0) - self.origin if self.count else np.zeros(2)
         self.span = float(self.extent.max())  # for the query slack
@@ -82,6 +84,10 @@ class CellLists:
         new_cell = np.flatnonzero(np.diff(key, prepend=-1))
         self.keys = key[new_cell]
         self.starts = np.append(new_cell, len(key))
+        cells = self.shape[0] * self.shape[1]
+        if cells <= DENSE_PER_ITEM * self.count:
+            self._slot = np.full(cells, -1)
+            self._slot[self.keys] = np.arange(len(self.keys))
         self.items = item[order]
         self._built = True
 
@@ -141,8 +147,12 @@ class CellLists:
         if ranges[3].sum() > pairs:  # a reach far beyond the cell
             return np.divmod(np.arange(pairs), self.count)
         query, key = self._cells_of(queries, ranges)
-        at = np.minimum(np.searchsorted(self.keys, key), len(self.keys) - 1)
-        found = np.flatnonzero(self.keys[at] == key)
+        if self._slot is not None:
+            at = self._slot[key]
+            found = np.flatnonzero(at >= 0)
+        else:
+            at = np.minimum(np.searchsorted(self.keys, key), len(self.keys) - 1)
+            found = np.flatnonzero(self.keys[at] == key)
         query, at = query[found], at[found]
         first = self.starts[at]
         entry, rank = ragged(self.starts[at + 1] - first)

@@ -111,15 +111,18 @@ def _drive(pos, vel, theta, control, limits: BodyLimits, m: np.ndarray) -> None:
     vel[m, 1] = v * np.sin(heading)
 
 
-def _neighbours(pos: np.ndarray, distance: float, inclusive: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Every ordered index pair (i != j), ascending, of bodies whose centres are closer than
-    `distance` (or at it, if `inclusive`); found through a grid, so memory grows with the
-    pairs, not N². The test is symmetric to the bit: (i, j) is in if and only if (j, i) is."""
+def _neighbours(
+    pos: np.ndarray, distance: float, inclusive: bool, lower: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every ordered index pair (i != j; i < j if `lower`), ascending, of bodies whose centres
+    are closer than `distance` (or at it, if `inclusive`); found through a grid, so memory
+    grows with the pairs, not N². The test is symmetric to the bit: (i, j) is in if and only
+    if (j, i) is."""
     i, j = CellLists.of_points(pos, distance).near(pos, distance)
     dx = pos[i, 0] - pos[j, 0]
     dy = pos[i, 1] - pos[j, 1]
     d2 = dx * dx + dy * dy
-    within = (d2 <= distance * distance if inclusive else d2 < distance * distance) & (i != j)
+    within = (d2 <= distance * distance if inclusive else d2 < distance * distance) & (i < j if lower else i != j)
     order = np.flatnonzero(within)
     order = order[canonical(i[order], j[order], len(pos))]
     return i[order], j[order]
@@ -128,9 +131,7 @@ def _neighbours(pos: np.ndarray, distance: float, inclusive: bool) -> tuple[np.n
 def pairs_within(pos: np.ndarray, distance: float, inclusive: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i < j), ascending, of bodies whose centres are closer than `distance`
     (or at it, if `inclusive`)."""
-    i, j = _neighbours(pos, distance, inclusive)
-    lower = i < j
-    return i[lower], j[lower]
+    return _neighbours(pos, distance, inclusive, lower=True)
 
 
 def resolve_contacts(

@@ -92,7 +92,12 @@ class Readings:
         return (self[i] for i in range(len(self)))
 
     def lists(self) -> tuple[list[list[float]], list[list[float]]]:
-        """Every agent's ranges and bearings as lists of floats, converted in one pass."""
+        """Every agent's ranges and bearings as lists of floats, converted in one pass (one
+        reshape when every agent has as many returns, as an IR ring does)."""
+        n = len(self)
+        width = len(self.ranges) // n if n else 0
+        if n and np.array_equal(self.starts, np.arange(n + 1) * width):
+            return self.ranges.reshape(n, width).tolist(), self.bearings.reshape(n, width).tolist()
         bounds = self.starts.tolist()
         spans = list(itertools.pairwise(bounds))
         ranges, bearings = self.ranges.tolist(), self.bearings.tolist()

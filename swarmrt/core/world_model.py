@@ -6,6 +6,8 @@ The world process and the in-process backend both drive this one model.
 from __future__ import annotations
 
 import math
+import typing
+from itertools import repeat
 
 import numpy as np
 
@@ -53,7 +55,7 @@ class WorldModel:
         self.state = BodyState(pos, np.zeros((self.n, 2)), theta, np.zeros(self.n))
         self.control = np.zeros((self.n, 2))
         self.commanded = np.zeros(self.n, dtype=bool)  # a command for this tick arrived
-        self.command_tick = np.full(self.n, -1)  # the tick each agent's last command answered
+        self.command_tick = [-1] * self.n  # the tick each agent's last command answered
         self.alive = np.ones(self.n, dtype=bool)
         self.in_range = RadioLinks.none(self.n)  # at tick - 1
         self.tick = 0
@@ -87,17 +89,18 @@ class WorldModel:
         )
 
     def senses(self) -> list[Sense]:
-        """Every live agent's sense message for this tick."""
+        """Every live agent's sense message for this tick, built column by column: one list
+        per field in C (tolist), then one constructor call per agent."""
         st = self.state
         ranges, bearings = sense_all(self.sensor, self.obstacles, st.pos, st.theta, self.rng).lists()
-        in_range = self.in_range.lists()
-        tick, t = self.tick, self.t
-        x, y, vx, vy = st.pos[:, 0].tolist(), st.pos[:, 1].tolist(), st.vel[:, 0].tolist(), st.vel[:, 1].tolist()
-        theta = st.theta.tolist()
-        return [
-            Sense(tick, t, i, x[i], y[i], theta[i], vx[i], vy[i], ranges[i], bearings[i], in_range[i])
-            for i in np.flatnonzero(self.alive).tolist()
-        ]
+        x, y = st.pos.T.tolist()
+        vx, vy = st.vel.T.tolist()
+        columns = [x, y, st.theta.tolist(), vx, vy, ranges, bearings, self.in_range.lists()]
+        ids: typing.Iterable[int] = range(self.n)
+        if not self.alive.all():
+            ids = np.flatnonzero(self.alive).tolist()
+            columns = [[column[i] for i in ids] for column in columns]
+        return list(map(Sense, repeat(self.tick), repeat(self.t), ids, *columns))
 
     def truth(self) -> Truth:
         st = self.state
@@ -121,15 +124,18 @@ class WorldModel:
         too, unless a newer one already arrived: the world integrates with the last
         command received, like a robot's motor controller.
         """
-        if not (0 <= cmd.id < self.n) or not self.alive[cmd.id] or len(cmd.u) != 2:
+        i, tick, u = cmd.id, cmd.tick, cmd.u
+        if not (0 <= i < self.n) or not self.alive[i] or len(u) != 2:
             return False
-        if cmd.tick > self.tick or (cmd.tick < self.tick and not latest) or cmd.tick < self.command_tick[cmd.id]:
+        if tick > self.tick or (tick < self.tick and not latest) or tick < self.command_tick[i]:
             return False
-        if not all(map(math.isfinite, cmd.u)):
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             return False
-        self.control[cmd.id] = cmd.u
-        self.command_tick[cmd.id] = cmd.tick
-        self.commanded[cmd.id] = cmd.tick == self.tick
+        control = self.control
+        control[i, 0] = u[0]
+        control[i, 1] = u[1]
+        self.command_tick[i] = tick
+        self.commanded[i] = tick == self.tick
         return True
 
     def missing_commands(self) -> np.ndarray:
