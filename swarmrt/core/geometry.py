@@ -154,6 +154,18 @@ def _min_per_owner(owner, values, shape):
     return result
 
 
+def _merged(owners: list[np.ndarray], rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Lists of (owner, row), each grouped by owner, merged into one grouped by owner: per
+    owner the lists' rows in list order (a stable sort, spared when one list holds all)."""
+    filled = [k for k, owner in enumerate(owners) if len(owner)]
+    if len(filled) <= 1:
+        k = filled[0] if filled else 0
+        return owners[k], rows[k]
+    owner = np.concatenate(owners)
+    order = np.argsort(owner, kind="stable")
+    return owner[order], np.concatenate(rows)[order]
+
+
 def _unit_or_x(dx, dy):
     """Unit vectors of (dx, dy), with +x where the vector is zero so coincident points stay defined."""
     norm = np.sqrt(dx * dx + dy * dy)
@@ -390,16 +402,13 @@ class Obstacles:
                 owner, body = owner[other], body[other]
             owners.append(owner)
             discs.append(np.column_stack([bodies[body], np.full(len(body), body_radius)]))
-        # Each list is grouped by origin; a stable sort merges them: per origin, circles then bodies.
-        owner = np.concatenate(owners)
-        order = np.argsort(owner, kind="stable")
-        circle_hits = _ray_circle_hits(origins, ux, uy, owner[order], np.concatenate(discs)[order], max_range)
+        # Each list is grouped by origin; merged: per origin, circles then bodies.
+        owner, disc = _merged(owners, discs)
+        circle_hits = _ray_circle_hits(origins, ux, uy, owner, disc, max_range)
         pair, edge, _ = self._edges_of(polygon)
         wall_owner, wall = self._walls_near(origins, max_range)
-        owner = np.concatenate([pq[pair], wall_owner])
-        order = np.argsort(owner, kind="stable")
-        owner = owner[order]
-        segments = self._segments[np.concatenate([edge, wall])[order]]
+        owner, segment = _merged([pq[pair], wall_owner], [edge, wall])
+        segments = self._segments[segment]
         entry = _ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], segments)
         nearest = np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
         return np.where(nearest <= max_range, nearest, np.inf)

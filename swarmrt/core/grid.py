@@ -40,7 +40,10 @@ def canonical(query: np.ndarray, item: np.ndarray, items: int) -> np.ndarray:
     """Row order that sorts pairs by (query, item) and drops repeated pairs (items < `items`)."""
     key = query.astype(np.int64) * max(items, 1) + item
     order = np.argsort(key)
-    return order[np.diff(key[order], prepend=-1) != 0]
+    ordered = key[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = ordered[1:] != ordered[:-1]
+    return order[first]
 
 
 class CellLists:

@@ -210,6 +210,9 @@ class RadioLinks:
 def radio_links(pos: np.ndarray, comms_range: float, alive: np.ndarray) -> RadioLinks:
     """The radio medium at this instant: RadioLinks of the live bodies at positions pos."""
     live = np.flatnonzero(alive)
+    if len(live) == len(pos):  # every body: the pairs are ids already
+        a, b = _neighbours(pos, comms_range, inclusive=True)
+        return RadioLinks(np.searchsorted(a, np.arange(len(pos) + 1)), b)
     a, b = _neighbours(pos[live], comms_range, inclusive=True)
     # live is ascending, so the pairs stay sorted as they are mapped back to agent ids.
     return RadioLinks(np.searchsorted(live[a], np.arange(len(pos) + 1)), live[b])
