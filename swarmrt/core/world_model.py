@@ -104,15 +104,17 @@ class WorldModel:
 
     def truth(self) -> Truth:
         st = self.state
+        x, y = st.pos.T.tolist()
+        vx, vy = st.vel.T.tolist()
         return Truth(
             tick=self.tick,
             t=self.t,
             ids=list(range(self.n)),
-            x=st.pos[:, 0].tolist(),
-            y=st.pos[:, 1].tolist(),
+            x=x,
+            y=y,
             theta=st.theta.tolist(),
-            vx=st.vel[:, 0].tolist(),
-            vy=st.vel[:, 1].tolist(),
+            vx=vx,
+            vy=vy,
             contact_agent=[list(p) for p in self.contact_pairs],
             contact_obstacle=list(self.contact_obstacle),
         )
