@@ -378,13 +378,16 @@ class Obstacles:
         bodies=None,
         body_radius: float = 0.0,
         self_index=None,
+        body_pairs=None,
     ) -> np.ndarray:
         """(N, R) distance along each ray to the first surface hit; inf if none within max_range.
 
         Hits circles of radius > 0 (point obstacles are invisible to rays), polygon edges, the inner
         faces of the bounds, and the bodies of other agents (self_index[n] is origin n's own body).
         Circles and bodies containing the origin are ignored: only entering hits at t >= 0 count.
-        Only obstacles and bodies near enough to be hit within max_range are intersected.
+        Only obstacles and bodies near enough to be hit within max_range are intersected;
+        body_pairs (origin, body), grouped by origin, a superset of the other bodies in reach,
+        spares the search for them.
         """
         origins = np.asarray(origins, dtype=float).reshape(-1, 2)
         angles = np.asarray(angles, dtype=float)
@@ -395,11 +398,7 @@ class Obstacles:
         owners, discs = [cq[solid]], [self.circles[circle[solid]]]
         if bodies is not None:
             bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
-            reach = max_range + body_radius
-            owner, body = CellLists.of_points(bodies, reach).near(origins, reach)
-            if self_index is not None:
-                other = body != np.asarray(self_index)[owner]
-                owner, body = owner[other], body[other]
+            owner, body = _other_bodies(origins, bodies, max_range + body_radius, self_index, body_pairs)
             owners.append(owner)
             discs.append(np.column_stack([bodies[body], np.full(len(body), body_radius)]))
         # Each list is grouped by origin; merged: per origin, circles then bodies.
@@ -436,19 +435,28 @@ class Obstacles:
         return owner[order], surface[order]
 
 
-def nearest_bodies(points, bodies, body_radius: float, max_range: float, self_index=None):
-    """Nearest surface point of each other body within max_range of each query point, flattened.
-
-    Surface distance is centre distance minus body_radius. Returns owner (K,) query indices and
-    pts (K, 2), ordered by query then body index; self_index[n] is query n's own body.
-    """
-    points = np.asarray(points, dtype=float).reshape(-1, 2)
-    bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
-    reach = max_range + body_radius
+def _other_bodies(points, bodies, reach: float, self_index, pairs):
+    """(query, body) candidates within reach of each query point but its own body, grouped by
+    query: `pairs` if given (a superset, own bodies already left out), else found by a grid."""
+    if pairs is not None:
+        return pairs
     owner, body = CellLists.of_points(bodies, reach).near(points, reach)
     if self_index is not None:
         other = body != np.asarray(self_index)[owner]
         owner, body = owner[other], body[other]
+    return owner, body
+
+
+def nearest_bodies(points, bodies, body_radius: float, max_range: float, self_index=None, pairs=None):
+    """Nearest surface point of each other body within max_range of each query point, flattened.
+
+    Surface distance is centre distance minus body_radius. Returns owner (K,) query indices and
+    pts (K, 2), ordered by query then body index; self_index[n] is query n's own body; pairs
+    (query, body), grouped by query, a superset of the other bodies in reach, spares their search.
+    """
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
+    owner, body = _other_bodies(points, bodies, max_range + body_radius, self_index, pairs)
     dx = bodies[body, 0] - points[owner, 0]
     dy = bodies[body, 1] - points[owner, 1]
     in_range = np.sqrt(dx * dx + dy * dy) - body_radius <= max_range

@@ -111,43 +111,63 @@ def _drive(pos, vel, theta, control, limits: BodyLimits, m: np.ndarray) -> None:
     vel[m, 1] = v * np.sin(heading)
 
 
-def _neighbours(
-    pos: np.ndarray, distance: float, inclusive: bool, lower: bool = False
-) -> tuple[np.ndarray, np.ndarray]:
-    """Every ordered index pair (i != j; i < j if `lower`), ascending, of bodies whose centres
-    are closer than `distance` (or at it, if `inclusive`); found through a grid, so memory
-    grows with the pairs, not N². The test is symmetric to the bit: (i, j) is in if and only
-    if (j, i) is."""
-    i, j = CellLists.of_points(pos, distance).near(pos, distance)
-    dx = pos[i, 0] - pos[j, 0]
-    dy = pos[i, 1] - pos[j, 1]
-    d2 = dx * dx + dy * dy
-    within = (d2 <= distance * distance if inclusive else d2 < distance * distance) & (i < j if lower else i != j)
-    order = np.flatnonzero(within)
-    order = order[canonical(i[order], j[order], len(pos))]
-    return i[order], j[order]
+@dataclass(frozen=True, eq=False)
+class Neighbours:
+    """Every ordered index pair (i != j), ascending, of bodies whose centres are within `reach`,
+    with its squared distance: one grid pass that narrower queries of the same positions filter
+    (the radio, the sensors' bodies, the contacts), each getting the pairs and floats its own
+    pass would. The test is symmetric to the bit: (i, j) is in if and only if (j, i) is."""
+
+    reach: float
+    i: np.ndarray  # (K,)
+    j: np.ndarray  # (K,)
+    d2: np.ndarray  # (K,)
+
+    @staticmethod
+    def of(pos: np.ndarray, reach: float) -> Neighbours:
+        """Found through a grid, so memory grows with the pairs, not N²."""
+        i, j = CellLists.of_points(pos, reach).near(pos, reach)
+        dx = pos[i, 0] - pos[j, 0]
+        dy = pos[i, 1] - pos[j, 1]
+        d2 = dx * dx + dy * dy
+        keep = np.flatnonzero((d2 <= reach * reach) & (i != j))
+        keep = keep[canonical(i[keep], j[keep], len(pos))]
+        return Neighbours(reach, i[keep], j[keep], d2[keep])
+
+    def within(self, distance: float, inclusive: bool = False, lower: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs (i < j if `lower`) closer than `distance` (or at it, if `inclusive`)."""
+        if not distance <= self.reach:
+            raise ValueError(f"neighbours within {self.reach} cannot answer for {distance}")
+        d2 = self.d2
+        within = d2 <= distance * distance if inclusive else d2 < distance * distance
+        if lower:
+            within &= self.i < self.j
+        keep = np.flatnonzero(within)
+        return self.i[keep], self.j[keep]
 
 
 def pairs_within(pos: np.ndarray, distance: float, inclusive: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Index pairs (i < j), ascending, of bodies whose centres are closer than `distance`
     (or at it, if `inclusive`)."""
-    return _neighbours(pos, distance, inclusive, lower=True)
+    return Neighbours.of(pos, distance).within(distance, inclusive, lower=True)
 
 
 def resolve_contacts(
-    state: BodyState, obstacles: Obstacles, radius: float, iterations: int = 3
+    state: BodyState, obstacles: Obstacles, radius: float, iterations: int = 3, near: Neighbours | None = None
 ) -> tuple[BodyState, list[tuple[int, int]], list[int]]:
     """Push overlapping bodies apart and out of obstacles; return the contacts found.
 
     Velocity components into a contact are removed, so bodies slide along walls and
-    each other instead of passing through.
+    each other instead of passing through. `near` (Neighbours of state.pos, if the caller
+    has them) spares the first pass its grid.
     """
     pos, vel, speed = state.pos.copy(), state.vel.copy(), state.speed.copy()
     agent_contacts: set[tuple[int, int]] = set()
     obstacle_contacts: set[int] = set()
-    for _ in range(iterations):
+    contact = 2 * radius - CONTACT_SLOP
+    for k in range(iterations):
         moved = False
-        i, j = pairs_within(pos, 2 * radius - CONTACT_SLOP)
+        i, j = near.within(contact, lower=True) if k == 0 and near is not None else pairs_within(pos, contact)
         if i.size:
             moved = True
             agent_contacts.update(zip(i.tolist(), j.tolist()))
@@ -207,15 +227,14 @@ class RadioLinks:
         return [ids[lo:hi] for lo, hi in itertools.pairwise(bounds)]
 
 
-def radio_links(pos: np.ndarray, comms_range: float, alive: np.ndarray) -> RadioLinks:
-    """The radio medium at this instant: RadioLinks of the live bodies at positions pos."""
-    live = np.flatnonzero(alive)
-    if len(live) == len(pos):  # every body: the pairs are ids already
-        a, b = _neighbours(pos, comms_range, inclusive=True)
-        return RadioLinks(np.searchsorted(a, np.arange(len(pos) + 1)), b)
-    a, b = _neighbours(pos[live], comms_range, inclusive=True)
-    # live is ascending, so the pairs stay sorted as they are mapped back to agent ids.
-    return RadioLinks(np.searchsorted(live[a], np.arange(len(pos) + 1)), live[b])
+def radio_links(pos: np.ndarray, comms_range: float, alive: np.ndarray, near: Neighbours | None = None) -> RadioLinks:
+    """The radio medium at this instant: RadioLinks of the live bodies at positions pos
+    (`near`: their Neighbours, if the caller has them)."""
+    a, b = (near or Neighbours.of(pos, comms_range)).within(comms_range, inclusive=True)
+    if not alive.all():
+        live = np.flatnonzero(alive[a] & alive[b])
+        a, b = a[live], b[live]
+    return RadioLinks(np.searchsorted(a, np.arange(len(pos) + 1)), b)
 
 
 def in_radio_range(pos: np.ndarray, comms_range: float, alive: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarmrt.core.geometry import Obstacles, nearest_bodies, wrap_angle
+from swarmrt.core.grid import grown
 
 SENSOR_MODELS = ("ir_ring", "range_bearing")
 CONE_STEP = math.radians(5.0)  # a cone is sampled by rays at most this far apart, edges included
@@ -57,6 +58,12 @@ class SensorSpec:
             raise ValueError("a cone's width is in [0, 2 pi)")
         if self.ultrasonic_range < 0.0:
             raise ValueError("ultrasonic_range must be >= 0")
+
+    def body_reach(self) -> float:
+        """Centre distance (with the grid's slack) within which another body can show in a
+        reading: what the body pairs given to sense_all must cover."""
+        reach = max(self.range, self.ultrasonic_range) if self.ultrasonic else self.range
+        return float(grown(reach + self.body_radius + self.body_radius, 0.0))
 
     def bearings(self) -> np.ndarray:
         """The IR rays' bearings from the heading, in (-pi, pi]."""
@@ -109,13 +116,17 @@ def ring_bearings(count: int) -> np.ndarray:
     return wrap_angle(2.0 * np.pi * np.arange(count) / count)
 
 
-def sense_all(spec: SensorSpec, obstacles: Obstacles, positions, headings, rng: np.random.Generator) -> Readings:
-    """Every agent's Reading, for agents at positions (N, 2) facing headings (N,)."""
+def sense_all(
+    spec: SensorSpec, obstacles: Obstacles, positions, headings, rng: np.random.Generator, pairs=None
+) -> Readings:
+    """Every agent's Reading, for agents at positions (N, 2) facing headings (N,); pairs
+    (agent, other body), grouped by agent, all of them within spec.body_reach() at least,
+    spare the search for the bodies in reach (the readings are the same)."""
     positions = np.asarray(positions, dtype=float)
     headings = np.asarray(headings, dtype=float)
     if spec.model == "ir_ring":
-        return _sense_ir_ring(spec, obstacles, positions, headings, rng)
-    return _sense_range_bearing(spec, obstacles, positions, headings, rng)
+        return _sense_ir_ring(spec, obstacles, positions, headings, rng, pairs)
+    return _sense_range_bearing(spec, obstacles, positions, headings, rng, pairs)
 
 
 def cone_offsets(cone: float) -> np.ndarray:
@@ -125,7 +136,7 @@ def cone_offsets(cone: float) -> np.ndarray:
     return np.linspace(-0.5 * cone, 0.5 * cone, 1 + math.ceil(cone / CONE_STEP))
 
 
-def _cast_cones(spec, obstacles, positions, headings, bearings, cone, reach) -> np.ndarray:
+def _cast_cones(spec, obstacles, positions, headings, bearings, cone, reach, pairs) -> np.ndarray:
     """(N, S): per agent and sensor, the nearest return within the sensor's cone, from the surface."""
     offsets = cone_offsets(cone)
     rays = bearings if len(offsets) == 1 else (bearings[:, None] + offsets).ravel()
@@ -136,27 +147,32 @@ def _cast_cones(spec, obstacles, positions, headings, bearings, cone, reach) -> 
         bodies=positions,
         body_radius=spec.body_radius,
         self_index=np.arange(len(positions)),
+        body_pairs=pairs,
     )
     nearest = hits.reshape(len(positions), len(bearings), len(offsets)).min(axis=2)
     return np.maximum(nearest - spec.body_radius, 0.0)
 
 
-def _sense_ir_ring(spec, obstacles, positions, headings, rng):
+def _sense_ir_ring(spec, obstacles, positions, headings, rng, pairs):
     bearings = spec.bearings()
-    ranges = _cast_cones(spec, obstacles, positions, headings, bearings, spec.cone, spec.range)
+    ranges = _cast_cones(spec, obstacles, positions, headings, bearings, spec.cone, spec.range, pairs)
     if spec.ultrasonic:
         sonar = wrap_angle(np.asarray(spec.ultrasonic, dtype=float))
-        echoes = _cast_cones(spec, obstacles, positions, headings, sonar, spec.ultrasonic_cone, spec.ultrasonic_range)
+        echoes = _cast_cones(
+            spec, obstacles, positions, headings, sonar, spec.ultrasonic_cone, spec.ultrasonic_range, pairs
+        )
         ranges, bearings = np.concatenate([ranges, echoes], axis=1), np.concatenate([bearings, sonar])
     ranges = _corrupt(ranges, spec, rng)
     n = len(positions)
     return Readings(ranges.ravel(), np.tile(bearings, n), np.arange(n + 1) * len(bearings))
 
 
-def _sense_range_bearing(spec, obstacles, positions, headings, rng):
+def _sense_range_bearing(spec, obstacles, positions, headings, rng, pairs):
     reach = spec.range + spec.body_radius
     obstacle_owner, obstacle_points = obstacles.nearest_points(positions, reach)
-    body_owner, body_points = nearest_bodies(positions, positions, spec.body_radius, reach, np.arange(len(positions)))
+    body_owner, body_points = nearest_bodies(
+        positions, positions, spec.body_radius, reach, np.arange(len(positions)), pairs
+    )
     # Stable sort keeps, per agent, obstacles (in obstacle order) before bodies (by index).
     owner = np.concatenate([obstacle_owner, body_owner])
     order = np.argsort(owner, kind="stable")

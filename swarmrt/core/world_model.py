@@ -15,6 +15,7 @@ from swarmrt.core.messages import Cmd, Event, Sense, Truth, WorldInfo
 from swarmrt.core.physics import (
     BodyLimits,
     BodyState,
+    Neighbours,
     RadioLinks,
     integrate,
     radio_links,
@@ -62,6 +63,9 @@ class WorldModel:
         self.contact_pairs: list[tuple[int, int]] = []
         self.contact_obstacle: list[int] = []
         self.roles = [cfg.role_of(i) for i in range(self.n)]
+        # One neighbour search per tick serves the radio, the sensors and the contacts.
+        self.reach = max(cfg.comms.range, self.sensor.body_reach(), 2 * a.radius)
+        self._near: tuple[np.ndarray, Neighbours] | None = None  # (the positions, their Neighbours)
 
     @property
     def t(self) -> float:
@@ -88,11 +92,20 @@ class WorldModel:
             goals=goals,
         )
 
+    def neighbours(self) -> Neighbours:
+        """Neighbours of the current positions within self.reach, searched once for them: each
+        step replaces state.pos, and nothing writes into it."""
+        pos = self.state.pos
+        if self._near is None or self._near[0] is not pos:
+            self._near = (pos, Neighbours.of(pos, self.reach))
+        return self._near[1]
+
     def senses(self) -> list[Sense]:
         """Every live agent's sense message for this tick, built column by column: one list
         per field in C (tolist), then one constructor call per agent."""
         st = self.state
-        ranges, bearings = sense_all(self.sensor, self.obstacles, st.pos, st.theta, self.rng).lists()
+        bodies = self.neighbours().within(self.sensor.body_reach(), inclusive=True)
+        ranges, bearings = sense_all(self.sensor, self.obstacles, st.pos, st.theta, self.rng, bodies).lists()
         x, y = st.pos.T.tolist()
         vx, vy = st.vel.T.tolist()
         columns = [x, y, st.theta.tolist(), vx, vy, ranges, bearings, self.in_range.lists()]
@@ -145,12 +158,15 @@ class WorldModel:
 
     def step(self) -> list[Event]:
         """Integrate to the next tick; a late agent keeps its last command."""
-        self.in_range = radio_links(self.state.pos, self.cfg.comms.range, self.alive)
+        self.in_range = radio_links(self.state.pos, self.cfg.comms.range, self.alive, self.neighbours())
         previous_pairs, previous_obstacle = set(self.contact_pairs), set(self.contact_obstacle)
         moved = integrate(self.state, self.control, self.limits, self.alive)
+        near = Neighbours.of(moved.pos, self.reach)
         self.state, self.contact_pairs, self.contact_obstacle = resolve_contacts(
-            moved, self.obstacles, self.limits.radius
+            moved, self.obstacles, self.limits.radius, near=near
         )
+        if not (self.contact_pairs or self.contact_obstacle):  # no contact moved a body
+            self._near = (self.state.pos, near)
         self.tick += 1
         self.commanded[:] = False
         events = [
