@@ -21,7 +21,7 @@ from swarmrt.core import grid
 from swarmrt.core.geometry import Obstacles, nearest_bodies, wall_rectangle, wrap_angle
 from swarmrt.core.grid import CellLists, canonical
 from swarmrt.core.messages import Cmd, encode
-from swarmrt.core.physics import pairs_within, radio_links
+from swarmrt.core.physics import Neighbours, pairs_within, radio_links
 from swarmrt.core.sensing import SensorSpec, ring_bearings, sense_all
 from swarmrt.core.world_model import WorldModel
 
@@ -163,6 +163,28 @@ def test_contact_pairs_and_radio_links_equal_the_reference(world, distance, aliv
                 assert list(zip(i.tolist(), j.tolist())) == ref.close_pairs(pos.tolist(), distance)
             links = radio_links(pos, distance, alive)
         assert links.lists() == expected_radio
+
+
+@EXAMPLES
+@given(worlds(max_agents=40), reaches, st.lists(st.booleans(), min_size=45, max_size=45))
+def test_one_wide_neighbour_search_answers_every_narrower_query(world, distance, alive_flags):
+    """The tick's shared search gives the radio, the sensors and the contacts what their own would."""
+    obstacles, pos, headings = world
+    alive = np.array(alive_flags[: len(pos)], dtype=bool)
+    spec = SensorSpec("ir_ring", 8, distance, 0.0, 0.0, 0.1)
+    near = Neighbours.of(pos, max(2 * distance, spec.body_reach()))
+    for small in MODES:
+        with broad_phase(small):
+            i, j = near.within(distance, lower=True)
+            assert list(zip(i.tolist(), j.tolist())) == list(zip(*(a.tolist() for a in pairs_within(pos, distance))))
+            assert radio_links(pos, distance, alive, near).lists() == radio_links(pos, distance, alive).lists()
+            for model in ("ir_ring", "range_bearing"):
+                spec = SensorSpec(model, 8, distance, 0.0, 0.0, 0.1)
+                bodies = near.within(spec.body_reach(), inclusive=True)
+                shared = sense_all(spec, obstacles, pos, headings, NO_NOISE_RNG, bodies)
+                alone = sense_all(spec, obstacles, pos, headings, NO_NOISE_RNG)
+                np.testing.assert_array_equal(shared.ranges, alone.ranges)
+                np.testing.assert_array_equal(shared.bearings, alone.bearings)
 
 
 @EXAMPLES

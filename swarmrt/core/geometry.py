@@ -166,6 +166,16 @@ def _merged(owners: list[np.ndarray], rows: list[np.ndarray]) -> tuple[np.ndarra
     return owner[order], np.concatenate(rows)[order]
 
 
+def _fill_deepest(signed, surface, query, obstacle, value, at) -> None:
+    """Per query (rows grouped by query), in place: the lowest value and its surface point,
+    the lowest-numbered obstacle winning ties."""
+    start = _runs(query)
+    run = np.repeat(np.arange(len(start)), np.diff(start, append=len(query)))
+    best = _run_min(value, start, run, obstacle)
+    signed[query[start]] = value[best]
+    surface[query[start]] = at[best]
+
+
 def _unit_or_x(dx, dy):
     """Unit vectors of (dx, dy), with +x where the vector is zero so coincident points stay defined."""
     norm = np.sqrt(dx * dx + dy * dy)
@@ -345,17 +355,12 @@ class Obstacles:
         # Each point's deepest circle, deepest polygon and the bounds, in obstacle order.
         signed = np.full((len(points), 3), np.inf)
         surface = np.full((len(points), 3, 2), np.nan)
-        circle_signed, circle_surface = self._circle_surface(points[cq], circle)
-        polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
-        polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
-        for kind, (query, obstacle, value, at) in enumerate(
-            [(cq, circle, circle_signed, circle_surface), (pq, polygon, polygon_signed, polygon_surface)]
-        ):
-            start = _runs(query)
-            run = np.repeat(np.arange(len(start)), np.diff(start, append=len(query)))
-            best = _run_min(value, start, run, obstacle)
-            signed[query[start], kind] = value[best]
-            surface[query[start], kind] = at[best]
+        if len(cq):  # no candidates, nothing to fill: the arrays are spared
+            _fill_deepest(signed[:, 0], surface[:, 0], cq, circle, *self._circle_surface(points[cq], circle))
+        if len(pq):
+            polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
+            polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
+            _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
         wall_distance, wall_surface = self._wall_surface(points)
         wall = np.argmin(wall_distance, axis=1)
         bounds_distance = wall_distance[rows, wall]

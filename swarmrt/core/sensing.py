@@ -66,8 +66,13 @@ class SensorSpec:
         return float(grown(reach + self.body_radius + self.body_radius, 0.0))
 
     def bearings(self) -> np.ndarray:
-        """The IR rays' bearings from the heading, in (-pi, pi]."""
-        return wrap_angle(np.asarray(self.angles, dtype=float)) if self.angles else ring_bearings(self.count)
+        """The IR rays' bearings from the heading, in (-pi, pi] (read-only, computed once)."""
+        cached = self.__dict__.get("_bearings")
+        if cached is None:
+            cached = wrap_angle(np.asarray(self.angles, dtype=float)) if self.angles else ring_bearings(self.count)
+            cached.setflags(write=False)
+            object.__setattr__(self, "_bearings", cached)
+        return cached
 
 
 @dataclass(frozen=True, eq=False)
