@@ -110,7 +110,6 @@ class Memory:
     rejected: tuple[
         tuple[float, float, int], ...
     ] = ()  # pockets taken for passages: (x, y, tick), forgotten after gap.MEMORY_S
-    seen: dict = field(default_factory=dict)  # auto: the IR returns remembered (agents.gap)
 
 
 _MEMORY_FIELDS = tuple(f.name for f in fields(Memory))
@@ -130,11 +129,22 @@ def evolve(mem: Memory, **changes) -> Memory:
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """What one agent carries from tick to tick: the stall detector and escape, and the
-    returns near by that the safety filter remembers (kept apart: they change every tick)."""
+    """What one agent carries from tick to tick: the stall detector and escape, the
+    returns near by that the safety filter remembers, and the returns escape = "auto"
+    remembers (agents.gap); the last two are kept apart as they change every tick."""
 
     memory: Memory = field(default_factory=Memory)
     near: dict = field(default_factory=dict)
+    seen: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Sight:
+    """What escape = "auto" goes by this tick: the returns it remembers (agents.gap) and
+    this tick's static ones (those no heard neighbour explains), worked out once a tick."""
+
+    seen: dict
+    static: tuple[tuple[float, float], ...]
 
 
 def initial_memory(gains: ControllerGains, body: Body) -> State:
@@ -318,7 +328,9 @@ def _unit(x: float, y: float) -> tuple[float, float]:
     return (x / n, y / n) if n > 1e-12 else (0.0, 0.0)
 
 
-def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> tuple[Memory, str | None]:
+def watch_progress(
+    gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None
+) -> tuple[Memory, str | None]:
     """The stall detector: no progress toward the goal over stall_window while far from it.
 
     Progress is an improvement of the best distance so far by at least stall_progress.
@@ -355,7 +367,11 @@ def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: 
     note = None
     if d <= mem.best - gains.stall_progress:
         mem = evolve(mem, best=d, best_tick=k.tick)
-    if mem.stalled_at != math.inf and d <= mem.stalled_at - gains.stall_progress and leaves(gains, body, k, goal, mem):
+    if (
+        mem.stalled_at != math.inf
+        and d <= mem.stalled_at - gains.stall_progress
+        and leaves(gains, body, k, goal, mem, sight)
+    ):
         mem = evolve(mem, stalled_at=math.inf, following=False, escape_until=-1)
         if mem.strategy == "queue":
             mem = evolve(mem, strategy="")
@@ -363,55 +379,57 @@ def watch_progress(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: 
     if mem.mouth is not None and gap.through(mem.mouth, k.x, k.y)[0] >= gains.escape_radius:
         mem = evolve(mem, strategy="", mouth=None)  # through the passage: the field takes over
     window = max(1, round(gains.stall_window / body.dt))
-    if gains.escape == "auto" and mem.mouth is None and k.tick % LOOK_EVERY == 0:
+    if sight is not None and mem.mouth is None and k.tick % LOOK_EVERY == 0:
         # A wall follow looks all along; anything else once it is slow (LOOK_AFTER of a window).
         if mem.following or k.tick - mem.best_tick >= LOOK_AFTER * window:
-            mem = look(gains, body, k, goal, mem) or mem
+            mem = look(gains, body, k, goal, mem, sight) or mem
     if d > k.goal_radius and k.tick - mem.best_tick >= window:
         if mem.following and k.tick - mem.follow_since < WALL_FOLLOW_WINDOWS * window:
             return mem, note  # a wall follow may lead away from the goal for a while
         mem = start_escape(
-            gains, body, k, goal, evolve(mem, best=d, best_tick=k.tick, stalls=mem.stalls + 1, stalled_at=d)
+            gains, body, k, goal, evolve(mem, best=d, best_tick=k.tick, stalls=mem.stalls + 1, stalled_at=d), sight
         )
         note = "stalled"
     return mem, note
 
 
-def leaves(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> bool:
+def leaves(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None) -> bool:
     """Whether progress ends the escape. With escape = "auto" a wall follow ends as
     Tangent Bug's does, only where the way to the goal is free (looked at every
     LOOK_EVERY ticks): nearer the goal inside a cup is not out of it."""
-    if gains.escape != "auto" or not mem.following:
+    if sight is None or not mem.following:
         return True
-    return k.tick % LOOK_EVERY == 0 and gap.goal_free(gains, body, k, mem.seen, goal)
+    return k.tick % LOOK_EVERY == 0 and gap.goal_free(gains, body, k, sight.seen, goal)
 
 
-def start_escape(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> Memory:
+def start_escape(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None) -> Memory:
     """Set up the configured escape for the stall just detected."""
     strategy = gains.escape
-    if strategy == "auto":
-        through = look(gains, body, k, goal, mem)
+    if sight is not None:
+        through = look(gains, body, k, goal, mem, sight)
         if through is not None:
             return through
-        strategy = situation(gains, body, k, goal, mem)
+        strategy = situation(gains, body, k, goal, sight)
         mem = evolve(mem, strategy=strategy, following=mem.following and strategy == "wall_follow", mouth=None)
-    return begin(strategy, gains, body, k, goal, mem)
+    return begin(strategy, gains, body, k, goal, mem, sight)
 
 
-def look(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> Memory | None:
+def look(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight) -> Memory | None:
     """escape = "auto": the memory that goes through a passage toward the goal, if one is
     in sight. A wall follow takes it only nearer the goal than where the follow began
     (Tangent Bug's leave condition), and comes back to the wall if it is a pocket."""
     d = math.hypot(goal[0] - k.x, goal[1] - k.y)
     rejected = tuple(r for r in mem.rejected if k.tick - r[2] <= gap.MEMORY_S / body.dt)
     nearer = min(d, mem.stalled_at) if mem.following else d
-    mouth = gap.find_passage(gains, body, k, mem.seen, goal, nearer, rejected)
+    mouth = gap.find_passage(gains, body, k, sight.seen, goal, nearer, rejected)
     if mouth is None:
         return None
     return evolve(mem, strategy="passage", following=False, mouth=mouth, resume=mem.following, rejected=rejected)
 
 
-def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> Memory:
+def begin(
+    strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None
+) -> Memory:
     """Set up one escape strategy at the agent's present state."""
     rng = np.random.default_rng([body.seed, ESCAPE_STREAM, k.id, mem.stalls])
     window = max(1, round(gains.stall_window / body.dt))
@@ -422,7 +440,7 @@ def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal,
     if strategy == "virtual_obstacle":
         return evolve(mem, virtual=(*mem.virtual, (k.x, k.y))[-MAX_VIRTUAL:])
     if strategy == "wall_follow":
-        normal = boundary_normal(k.x, k.y, boundary_points(gains, body, k, mem), gains.obs_influence)
+        normal = boundary_normal(k.x, k.y, boundary_points(k, mem, sight), gains.obs_influence)
         if normal is None:
             normal = _unit(k.x - goal[0], k.y - goal[1])
         gx, gy = _unit(goal[0] - k.x, goal[1] - k.y)
@@ -439,13 +457,13 @@ def begin(strategy: str, gains: ControllerGains, body: Body, k: Knowledge, goal,
     return mem
 
 
-def boundary_points(gains: ControllerGains, body: Body | None, k: Knowledge, mem: Memory):
+def boundary_points(k: Knowledge, mem: Memory, sight: Sight | None):
     """The points a wall follow follows: with escape = "auto" this tick's returns that no
     heard neighbour explains (bodies in a crowd are not a wall) and the bodies in the way
     within BODY_AHEAD along the way it goes (followed round, not pushed); else all of them."""
-    if gains.escape != "auto" or body is None:
+    if sight is None:
         return k.obstacle_points
-    static = gap.static_returns(body, k, centres_at(k.neighbours, k.tick, body.dt))
+    static = sight.static
     tx, ty = mem.side * mem.normal[1], -mem.side * mem.normal[0]
     ahead = [
         (px, py)
@@ -455,32 +473,32 @@ def boundary_points(gains: ControllerGains, body: Body | None, k: Knowledge, mem
     return [*static, *(p for p in ahead if p not in static)]
 
 
-def situation(gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory) -> str:
+def situation(gains: ControllerGains, body: Body, k: Knowledge, goal, sight: Sight) -> str:
     """What a stall with no passage in sight calls for (escape = "auto"): behind neighbours
     that go first, waiting its turn; at the front, an obstacle in the way is followed
     round; a stall among agents alone is nudged."""
     if gap.give_way(gains, body, k, goal, math.atan2(goal[1] - k.y, goal[0] - k.x)) < 1.0:
         return "queue"
-    if any(math.hypot(x - k.x, y - k.y) <= gains.obs_influence for x, y in gap.visible(mem.seen, k)):
+    if any(math.hypot(x - k.x, y - k.y) <= gains.obs_influence for x, y in gap.visible(sight.seen, k)):
         return "wall_follow"
     return "perturb"
 
 
 def escape_force(
-    gains: ControllerGains, body: Body | None, k: Knowledge, goal, mem: Memory
+    gains: ControllerGains, body: Body | None, k: Knowledge, goal, mem: Memory, sight: Sight | None
 ) -> tuple[tuple[float, float], str, Memory]:
     """(extra force, what it suspends, memory) for the escape in progress: "goal" (the
     goal pull), "field" (every term but damping: the force is the command), or ""."""
     strategy = mem.strategy if gains.escape == "auto" else gains.escape
     mouth = mem.mouth
-    if strategy == "passage" and mouth is not None and goal is not None and body is not None:
-        if k.tick % LOOK_EVERY == 0 and not gap.still_open(gains, body, k, mem.seen, mouth):
+    if strategy == "passage" and mouth is not None and goal is not None and body is not None and sight is not None:
+        if k.tick % LOOK_EVERY == 0 and not gap.still_open(gains, body, k, sight.seen, mouth):
             # A pocket, not a passage: follow its boundary as a bug would (on along the
             # wall it was found from, if any), and do not take it for a passage again.
             rejected = (*mem.rejected, (mouth.x, mouth.y, k.tick))[-MAX_VIRTUAL:]
             mem = evolve(mem, mouth=None, strategy="wall_follow", rejected=rejected)
-            mem = evolve(mem, following=True) if mem.resume else begin("wall_follow", gains, body, k, goal, mem)
-            return escape_force(gains, body, k, goal, mem)
+            mem = evolve(mem, following=True) if mem.resume else begin("wall_follow", gains, body, k, goal, mem, sight)
+            return escape_force(gains, body, k, goal, mem, sight)
         vx, vy = gap.passage_velocity(gains, body, k, mouth, goal)
         return (gains.k_damp * vx, gains.k_damp * vy), "field", mem
     if strategy == "queue" and goal is not None and body is not None:
@@ -494,7 +512,7 @@ def escape_force(
         away = _unit(k.x - goal[0], k.y - goal[1]) if goal is not None else (1.0, 0.0)
         return virtual_force(gains, k.x, k.y, mem.virtual, away), "", mem
     if strategy == "wall_follow" and mem.following:
-        normal = boundary_normal(k.x, k.y, boundary_points(gains, body, k, mem), gains.obs_influence)
+        normal = boundary_normal(k.x, k.y, boundary_points(k, mem, sight), gains.obs_influence)
         lost = 0
         if normal is None:
             # The boundary ended (a corner or the tip of an arm): curve round toward
@@ -520,7 +538,7 @@ def escape_force(
 
 def total_force(gains: ControllerGains, k: Knowledge, body: Body | None = None) -> tuple[float, float]:
     """The potential-field force without escapes (what a fresh agent feels)."""
-    (fx, fy), _ = forces(gains, k, Memory(), body, *steer_goal(k))
+    (fx, fy), _ = forces(gains, k, Memory(), body, *steer_goal(k), None)
     return fx, fy
 
 
@@ -531,11 +549,12 @@ def forces(
     body: Body | None,
     goal: tuple[float, float] | None,
     slot: tuple[float, float] | None,
+    sight: Sight | None,
 ) -> tuple[tuple[float, float], Memory]:
-    """Sum of every term, toward the goal and slot points `steer_goal` gives; returns
-    (force, memory). A term whose gain is zero (or that has nothing to act on) is 0.0
+    """Sum of every term, toward the goal and slot points `steer_goal` gives, with what
+    escape = "auto" sees (None otherwise); returns (force, memory). A term whose gain is zero (or that has nothing to act on) is 0.0
     without being called, and is still added, so the sum is the same floats."""
-    (ex, ey), suspend, mem = escape_force(gains, body, k, goal, mem)
+    (ex, ey), suspend, mem = escape_force(gains, body, k, goal, mem, sight)
     if suspend == "field":
         dx, dy = damping_force(gains, k.vx, k.vy)
         return (ex + dx, ey + dy), mem
@@ -587,19 +606,22 @@ def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float
 
 def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
     state = memory if isinstance(memory, State) else State()
-    mem, near = state.memory, state.near
+    mem, near, seen = state.memory, state.near, state.seen
     guarded, auto = safety.active(gains, body), gains.escape == "auto"
     centres = centres_at(k.neighbours, k.tick, body.dt) if (guarded or auto) and k.neighbours else []
+    sight = None
     if auto:
-        mem = evolve(mem, seen=gap.remember(mem.seen, k, gap.static_returns(body, k, centres), body.dt))
+        static = gap.static_returns(body, k, centres)
+        seen = gap.remember(seen, k, static, body.dt)
+        sight = Sight(seen, static)
     if guarded:
         near = safety.recall(near, body, k, centres)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
-    mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem)
-    (fx, fy), mem = forces(gains, k, mem, body, goal, slot)
-    if mem is not state.memory or near is not state.near:
-        state = State(mem, near)
+    mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight)
+    (fx, fy), mem = forces(gains, k, mem, body, goal, slot, sight)
+    if mem is not state.memory or near is not state.near or seen is not state.seen:
+        state = State(mem, near, seen)
     if body.model == "unicycle":
         speed, phi = steer(gains, body, k, fx, fy)
         return Command(

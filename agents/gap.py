@@ -60,11 +60,14 @@ def static_returns(body: Body, k: Knowledge, centres: list[Point]) -> tuple[Poin
 def remember(seen: dict[Cell, int], k: Knowledge, static: tuple[Point, ...], dt: float) -> dict[Cell, int]:
     """The memory after this tick: cell -> tick last seen, with this tick's static returns
     added, and every FORGET_EVERY ticks what is old or far forgotten (a new dict; the old
-    one is left as it was, so the controller stays a pure function)."""
+    one is left as it was, so the controller stays a pure function; the same one when
+    nothing changed)."""
     if k.tick % FORGET_EVERY == 0:
         oldest, far = k.tick - MEMORY_S / dt, (MEMORY_REACH / CELL) ** 2
         cx, cy = k.x / CELL, k.y / CELL
         out = {c: t for c, t in seen.items() if t >= oldest and (c[0] - cx) ** 2 + (c[1] - cy) ** 2 <= far}
+    elif not static:
+        return seen
     else:
         out = dict(seen)
     for x, y in static:

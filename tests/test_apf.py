@@ -210,6 +210,19 @@ def test_control_is_pure():
     assert command(g, k) == command(g, k)
 
 
+def test_the_remembered_returns_change_beside_the_memory_and_leave_the_old_state_alone():
+    g, b = gains(k_goal=1.0, goal_switch=1.0, k_damp=1.0, escape="auto", safety=False), body()
+    k = knowledge(goal=(5.0, 0.0), points=[(0.4, 0.2)])
+    _, first = apf.control(g, b, k, apf.initial_memory(g, b))
+    assert first.seen == {(8, 4): 0}
+    later = dataclasses.replace(k, tick=1, obstacle_points=((0.4, -0.2),))
+    _, second = apf.control(g, b, later, first)
+    assert second.memory is first.memory  # no progress, no stall: the same Memory
+    assert second.seen == {(8, 4): 0, (8, -4): 1} and first.seen == {(8, 4): 0}
+    _, quiet = apf.control(g, b, dataclasses.replace(later, tick=3, obstacle_points=()), second)
+    assert quiet is second  # nothing sensed, nothing changed: the same state
+
+
 # --- the car ---------------------------------------------------------------------------
 
 
