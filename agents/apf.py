@@ -615,7 +615,7 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
     if guarded:
-        near = safety.recall(near, body, k, centres)
+        near = safety.recall(near, body, k, centres, sight.static if sight is not None else None)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
     mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight)

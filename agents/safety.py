@@ -57,20 +57,22 @@ def active(gains: ControllerGains, body: Body) -> bool:
 Near = dict[tuple[int, int], tuple[float, float, int]]  # cell -> (x, y, tick seen)
 
 
-def recall(near: Near, body: Body, k: Knowledge, centres: list[Point]) -> Near:
+def recall(near: Near, body: Body, k: Knowledge, centres: list[Point], static: tuple[Point, ...] | None = None) -> Near:
     """The static returns of the last NEAR_S seconds within NEAR, this tick's added.
 
     A ring of 8 rays can slide past the corner of a wall with none of its rays on it;
     the corner was seen before, from further off, and is remembered. A return that a heard
     neighbour's body explains (its centre in `centres`) is not remembered, and a
     remembered point a ray of this tick passes freely (within CELL) is erased: it was a
-    body that moved.
+    body that moved. `static`: this tick's unexplained returns, when the caller has them
+    already (the same points, in the same order, as sorting them out of the near ones).
     """
     reach2, x0, y0 = NEAR * NEAR, k.x, k.y
-    fresh = [(x, y) for x, y in k.obstacle_points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
+    points = k.obstacle_points if static is None else static
+    fresh = [(x, y) for x, y in points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
     if not near and not fresh:
         return near  # nothing near, as before: the same (empty) memory
-    if fresh and centres:
+    if static is None and fresh and centres:
         fresh = list(unexplained_points(fresh, centres, body.radius))
     out: Near = {}
     oldest = k.tick - NEAR_S / body.dt
