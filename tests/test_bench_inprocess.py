@@ -37,3 +37,22 @@ def test_cli_runs_the_inprocess_bench_and_refuses_an_unknown_backend():
         [*SWARMRT, "bench", "--backend", "zenoh"], capture_output=True, text=True, cwd=ROOT, timeout=60
     )
     assert bad.returncode == 2 and "error: --backend 'zenoh'" in bad.stderr
+
+
+def test_density_grows_the_arena_for_more_agents_than_the_worlds_spawn_holds_and_without_it_is_an_error():
+    """corridor's spawn grid holds 264 agents: at a density the arena grows for 300."""
+
+    def bench(*extra):
+        return subprocess.run(
+            [*SWARMRT, "bench", "--backend", "inprocess", "--agents", "300", "--ticks", "2", "--json", *extra],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=120,
+        )
+
+    grown = bench("--density", "0.5")
+    assert grown.returncode == 0, grown.stderr[-3000:]
+    assert json.loads(grown.stdout)["agents"] == 300
+    crowded = bench()
+    assert crowded.returncode == 2 and "holds 264 agents" in crowded.stderr and "Traceback" not in crowded.stderr

@@ -349,7 +349,8 @@ def bench(
         raise UserError(f"--agents {agents!r} / --ticks {ticks} / --density {density}: must be positive")
     if backend not in ("distributed", "inprocess"):
         raise UserError(f"--backend {backend!r}: expected distributed or inprocess")
-    cfg = load_world(world, agents=sizes[0])
+    # The largest size must fit the world's spawn; with --density the arena grows to hold each.
+    cfg = load_world(world, agents=None if density is not None else max(sizes))
     console = Console(stderr=True)
     rows = []
     with tempfile.TemporaryDirectory(prefix="swarmrt-bench-") as tmp:
