@@ -19,6 +19,7 @@ from swarmrt.core.summary import AgentRow, Behaviour, Collisions, Dropped, Messa
 
 BEHAVIOUR_SAMPLE_S = 0.5  # s of sim time between samples of the swarm-behaviour figures
 SETTLED_FRACTION = 0.2  # the "settled" figures cover the last fifth of the run
+BOUND_MARGIN = 1e-6  # m: a lower bound's slack, far above a distance's rounding error
 
 
 def largest_group(pos: np.ndarray, reach: float) -> int:
@@ -42,6 +43,79 @@ def largest_group(pos: np.ndarray, reach: float) -> int:
         seen |= group
         best = max(best, int(group.sum()))
     return best
+
+
+class ObstacleMinimum:
+    """Each agent's running minimum distance to the obstacles, evaluating `surface_distance`
+    only for the agents that could lower it this tick.
+
+    The signed distance to the obstacles is 1-Lipschitz: it changes by at most how far the
+    agent moved. So the last exact distance minus the path since bounds it from below, and an
+    agent whose bound lies above its running minimum cannot lower it; the minima come out as
+    if every agent were evaluated every tick.
+    """
+
+    def __init__(self, obstacles: Obstacles, n: int, agent_radius: float):
+        self.obstacles = obstacles
+        self.agent_radius = agent_radius
+        self.distance = np.full(n, np.inf)  # running minimum distance
+        self.clearance = np.full(n, np.inf)  # running minimum of distance - agent_radius
+        self.exact = np.full(n, -np.inf)  # the last evaluated distance
+        self.moved = np.zeros(n)  # path since then
+
+    def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
+        if step is not None:
+            self.moved += step
+        due = np.flatnonzero(~(self.exact - self.moved - BOUND_MARGIN > self.distance))
+        if not len(due):
+            return
+        distance, _ = self.obstacles.surface_distance(pos[due])
+        self.exact[due] = distance
+        self.moved[due] = 0.0
+        self.distance[due] = np.minimum(self.distance[due], distance)
+        self.clearance[due] = np.minimum(self.clearance[due], distance - self.agent_radius)
+
+
+def square_distances(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Squared distances (len(rows), N) from the agents `rows` to every agent (inf to itself)."""
+    diff = pos[rows][:, None, :] - pos[None, :, :]
+    d2 = np.einsum("ijk,ijk->ij", diff, diff)
+    d2[np.arange(len(rows)), rows] = np.inf
+    return d2
+
+
+class SeparationMinimum:
+    """The running minimum distance between two agents, computing only the rows of agents that
+    could be in a pair closer than it this tick.
+
+    A pair's distance shrinks by at most the sum of both agents' moves, so an agent's nearest
+    neighbour at its last evaluation, less its own path since and the largest path any agent
+    took since (summed tick by tick), bounds its distance to every other agent from below. A
+    pair below the running minimum has both agents' bounds below it, so the rows of the agents
+    whose bound is not above it hold that pair: the minimum is the all-pairs one, bit for bit.
+    """
+
+    def __init__(self, n: int):
+        self.minimum = math.inf
+        self.nearest = np.full(n, -np.inf)  # nearest-neighbour distance at the last evaluation
+        self.moved = np.zeros(n)  # own path since then
+        self.others = np.zeros(n)  # the sum over ticks since then of the largest step of any agent
+
+    def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
+        n = len(pos)
+        if n < 2:
+            return
+        if step is not None:
+            self.moved += step
+            self.others += step.max()
+        due = np.flatnonzero(~(self.nearest - self.moved - self.others - BOUND_MARGIN > self.minimum))
+        if not len(due):
+            return
+        d2 = square_distances(due, pos)
+        self.minimum = min(self.minimum, float(np.sqrt(d2.min())))
+        self.nearest[due] = np.sqrt(d2.min(axis=1))
+        self.moved[due] = 0.0
+        self.others[due] = 0.0
 
 
 class BehaviourFigures(TypedDict):
@@ -113,9 +187,8 @@ class RunAnalysis:
         self.path = np.zeros(self.n)
         self.path_to_goal = np.zeros(self.n)
         self.time_to_goal = np.full(self.n, np.nan)
-        self.min_clearance = np.full(self.n, np.inf)
-        self.min_obstacle_distance = np.full(self.n, np.inf)
-        self.min_separation = math.inf
+        self.obstacle_minimum = ObstacleMinimum(self.obstacles, self.n, info.agent_radius)
+        self.separation_minimum = SeparationMinimum(self.n)
         self.final = np.zeros((self.n, 2))
         self.pairs_in_contact: set[tuple[int, int]] = set()
         self.obstacle_contact: set[int] = set()
@@ -139,6 +212,7 @@ class RunAnalysis:
         if truth.tick <= self.last_tick:
             return
         pos = np.column_stack([truth.x, truth.y])
+        step = None
         if self.prev_pos is not None:
             step = np.hypot(*(pos - self.prev_pos).T)
             self.path += step
@@ -152,14 +226,8 @@ class RunAnalysis:
         to_goal = np.hypot(*(pos - self.goals).T)
         arrived = np.isnan(self.time_to_goal) & (to_goal <= self.info.goal_radius)
         self.time_to_goal[arrived] = truth.t
-        distance, _ = self.obstacles.surface_distance(pos)
-        self.min_obstacle_distance = np.minimum(self.min_obstacle_distance, distance)
-        self.min_clearance = np.minimum(self.min_clearance, distance - self.info.agent_radius)
-        if self.n > 1:
-            diff = pos[:, None, :] - pos[None, :, :]
-            d2 = np.einsum("ijk,ijk->ij", diff, diff)
-            np.fill_diagonal(d2, np.inf)
-            self.min_separation = min(self.min_separation, float(np.sqrt(d2.min())))
+        self.obstacle_minimum.add(pos, step)
+        self.separation_minimum.add(pos, step)
         pairs = {(a, b) for a, b in truth.contact_agent}
         self.collisions["agent_agent"] += len(pairs - self.pairs_in_contact)
         self.pairs_in_contact = pairs
@@ -172,6 +240,18 @@ class RunAnalysis:
 
     def add_stats(self, stats: Stats) -> None:
         self.stats[(stats.role, stats.id)] = stats.counters
+
+    @property
+    def min_obstacle_distance(self) -> np.ndarray:
+        return self.obstacle_minimum.distance
+
+    @property
+    def min_clearance(self) -> np.ndarray:
+        return self.obstacle_minimum.clearance
+
+    @property
+    def min_separation(self) -> float:
+        return self.separation_minimum.minimum
 
     @property
     def reached(self) -> int:

@@ -1,0 +1,97 @@
+"""RunAnalysis's running minima (clearance, obstacle distance, separation) skip the agents that
+cannot lower them; these tests hold them bit for bit to the all-agents-every-tick computation."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+from conftest import ROOT
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarmrt.config.world import load_world
+from swarmrt.core.analysis import RunAnalysis
+from swarmrt.core.messages import Truth, WorldInfo
+from swarmrt.core.world_model import WorldModel
+
+WORLDS = ("clutter.toml", "corridor.toml", "slalom.toml")
+
+
+@functools.cache
+def world_info(world: str, n: int) -> WorldInfo:
+    return WorldModel(load_world(ROOT / "worlds" / world, agents=n)).info()
+
+
+def walk(info: WorldInfo, seed: int, ticks: int, scale: float, jump: float) -> list[np.ndarray]:
+    """Positions (n, 2) per tick: a random walk over the bounds and a little beyond, with
+    jumps (respawns) and agents on one spot."""
+    rng = np.random.default_rng(seed)
+    x0, y0, x1, y1 = info.bounds
+    n = info.agents
+    pos = np.column_stack([rng.uniform(x0 - 1, x1 + 1, n), rng.uniform(y0 - 1, y1 + 1, n)])
+    out = []
+    for _ in range(ticks):
+        pos = pos + rng.normal(0.0, scale, (n, 2)) * rng.uniform(0, 1, (n, 1))
+        moved = rng.random(n) < jump
+        pos[moved] = np.column_stack([rng.uniform(x0, x1, moved.sum()), rng.uniform(y0, y1, moved.sum())])
+        if n > 1 and rng.random() < 0.1:
+            pos[1] = pos[0]
+        out.append(pos.copy())
+    return out
+
+
+def fed(info: WorldInfo, walk_pos: list[np.ndarray]) -> RunAnalysis:
+    analysis = RunAnalysis(info)
+    n = info.agents
+    for k, pos in enumerate(walk_pos):
+        x, y = pos.T.tolist()
+        analysis.add_truth(Truth(k, k * info.dt, list(range(n)), x, y, [0.0] * n, [0.0] * n, [0.0] * n, [], []))
+    return analysis
+
+
+def straightforward(info: WorldInfo, walk_pos: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Every agent's distance and every pair's, every tick."""
+    obstacles = RunAnalysis(info).obstacles
+    distance_min = np.full(info.agents, np.inf)
+    clearance_min = np.full(info.agents, np.inf)
+    separation = math.inf
+    for pos in walk_pos:
+        distance, _ = obstacles.surface_distance(pos)
+        distance_min = np.minimum(distance_min, distance)
+        clearance_min = np.minimum(clearance_min, distance - info.agent_radius)
+        if len(pos) > 1:
+            diff = pos[:, None, :] - pos[None, :, :]
+            d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            np.fill_diagonal(d2, np.inf)
+            separation = min(separation, float(np.sqrt(d2.min())))
+    return distance_min, clearance_min, separation
+
+
+def assert_same(info: WorldInfo, walk_pos: list[np.ndarray]) -> None:
+    analysis = fed(info, walk_pos)
+    distance_min, clearance_min, separation = straightforward(info, walk_pos)
+    assert np.array_equal(analysis.min_obstacle_distance, distance_min)
+    assert np.array_equal(analysis.min_clearance, clearance_min)
+    assert analysis.min_separation == separation
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    world=st.sampled_from(WORLDS),
+    n=st.integers(1, 12),
+    seed=st.integers(0, 2**32 - 1),
+    ticks=st.integers(1, 60),
+    scale=st.sampled_from([0.0, 0.01, 0.05, 0.3, 2.0]),
+    jump=st.sampled_from([0.0, 0.02]),
+)
+def test_running_minima_equal_every_agent_every_tick(world, n, seed, ticks, scale, jump):
+    info = world_info(world, n)
+    assert_same(info, walk(info, seed, ticks, scale, jump))
+
+
+def test_a_crowded_walk_equals_every_agent_every_tick():
+    """Many agents, many ticks, small steps: most are skipped, none wrongly."""
+    info = world_info("corridor.toml", 50)
+    assert_same(info, walk(info, 7, 400, 0.02, 0.001))
