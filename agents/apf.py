@@ -608,14 +608,13 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
     state = memory if isinstance(memory, State) else State()
     mem, near, seen = state.memory, state.near, state.seen
     guarded, auto = safety.active(gains, body), gains.escape == "auto"
-    centres = centres_at(k.neighbours, k.tick, body.dt) if (guarded or auto) and k.neighbours else []
     sight = None
     if auto:
-        static = gap.static_returns(body, k, centres)
+        static = gap.static_returns(body, k, centres_at(k.neighbours, k.tick, body.dt) if k.neighbours else [])
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
     if guarded:
-        near = safety.recall(near, body, k, centres, sight.static if sight is not None else None)
+        near = safety.recall(near, body, k, sight.static if sight is not None else None)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
     mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight)
@@ -624,13 +623,11 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
         state = State(mem, near, seen)
     if body.model == "unicycle":
         speed, phi = steer(gains, body, k, fx, fy)
-        return Command(
-            safety.filter_car(gains, body, k, near, centres, speed, phi, CREEP * body.max_speed), note
-        ), state
+        return Command(safety.filter_car(gains, body, k, near, speed, phi, CREEP * body.max_speed), note), state
     if body.model == "differential_drive":  # speed k_v |F| with the damping undone: a kinematic body
         ux, uy, k_v = fx + gains.k_damp * k.vx, fy + gains.k_damp * k.vy, 1.0 / max(gains.k_damp, 1e-9)
         return Command(drive.command(body, k.theta, ux, uy, k_v, gains.k_steer), note), state
     norm = math.hypot(fx, fy)
     if norm > body.max_accel:
         fx, fy = fx * body.max_accel / norm, fy * body.max_accel / norm
-    return Command(safety.filter_accel(gains, body, k, near, centres, (fx, fy)), note), state
+    return Command(safety.filter_accel(gains, body, k, near, (fx, fy)), note), state

@@ -27,16 +27,16 @@ commands its speed directly, so its barrier is h >= 0 itself: a speed interval.
 from __future__ import annotations
 
 import math
-from itertools import chain
 from typing import TYPE_CHECKING
 
-from agents.interface import Body, Knowledge
+from agents.interface import Body, Knowledge, centres_at
 from swarmrt.core.onboard import unexplained_points
 
 if TYPE_CHECKING:  # the law's parameters: apf imports this module, so for the type only
     from agents.apf import Params as ControllerGains
 
 X_MIN = 1e-4  # m: the distance beyond the margin is floored here (its square root divides)
+ROUNDING = 1.0 + 1e-9  # a bound's margin over its float rounding (a few parts in 1e16)
 EPS = 1e-9  # tolerance of the geometric tests (accelerations in m/s^2)
 NEAR = 0.6  # m: static returns this close are remembered for the filter
 NEAR_S = 3.0  # s they are remembered without being seen again
@@ -57,23 +57,28 @@ def active(gains: ControllerGains, body: Body) -> bool:
 Near = dict[tuple[int, int], tuple[float, float, int]]  # cell -> (x, y, tick seen)
 
 
-def recall(near: Near, body: Body, k: Knowledge, centres: list[Point], static: tuple[Point, ...] | None = None) -> Near:
+def recall(near: Near, body: Body, k: Knowledge, static: tuple[Point, ...] | None = None) -> Near:
     """The static returns of the last NEAR_S seconds within NEAR, this tick's added.
 
     A ring of 8 rays can slide past the corner of a wall with none of its rays on it;
     the corner was seen before, from further off, and is remembered. A return that a heard
-    neighbour's body explains (its centre in `centres`) is not remembered, and a
+    neighbour's body explains (where its broadcast puts it now) is not remembered, and a
     remembered point a ray of this tick passes freely (within CELL) is erased: it was a
     body that moved. `static`: this tick's unexplained returns, when the caller has them
     already (the same points, in the same order, as sorting them out of the near ones).
+    With nothing new and nothing forgotten, the memory is returned as it was (the same dict).
     """
     reach2, x0, y0 = NEAR * NEAR, k.x, k.y
     points = k.obstacle_points if static is None else static
+    if not near:
+        for x, y in points:
+            if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2:
+                break
+        else:
+            return near  # nothing near, as before: the same (empty) memory
     fresh = [(x, y) for x, y in points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
-    if not near and not fresh:
-        return near  # nothing near, as before: the same (empty) memory
-    if static is None and fresh and centres:
-        fresh = list(unexplained_points(fresh, centres, body.radius))
+    if static is None and fresh and k.neighbours:
+        fresh = list(unexplained_points(fresh, centres_at(k.neighbours, k.tick, body.dt), body.radius))
     out: Near = {}
     oldest = k.tick - NEAR_S / body.dt
     for x, y in fresh:
@@ -81,11 +86,11 @@ def recall(near: Near, body: Body, k: Knowledge, centres: list[Point], static: t
     for cell, (x, y, t) in near.items():
         if cell in out:
             continue  # seen again this tick
-        dx, dy = x - k.x, y - k.y
+        dx, dy = x - x0, y - y0
         d2 = dx * dx + dy * dy
         if t >= oldest and d2 <= reach2 and not erased(k.rays, dx, dy, d2):
             out[cell] = (x, y, t)
-    return out
+    return near if not fresh and len(out) == len(near) else out
 
 
 def erased(rays, dx: float, dy: float, d2: float) -> bool:
@@ -137,26 +142,27 @@ def accel_constraints(
     body: Body,
     k: Knowledge,
     near: Near,
-    centres: list[Point],
     limit: float,
     kept_by: tuple[float, float] | None = None,
 ) -> list[Constraint]:
     """Every barrier that could bind for an acceleration of at most `limit`: one for each
-    sensed point (full share, braking A), one for each heard neighbour (`centres`: where
-    its broadcast puts it now; relative velocity, braking 2 A, half the share). Offsets
+    sensed point (full share, braking A), one for each heard neighbour (where its broadcast
+    puts it now, `Neighbour.at`; relative velocity, braking 2 A, half the share). Offsets
     beyond their binding reach are skipped before any square root: most of them. With
     `kept_by`, only the first barrier that command breaks, if any (the common question)."""
     brake, rate = gains.safety_brake * body.max_accel, gains.safety_rate
     reach = body.radius + gains.safety_margin
-    pair = reach + body.radius
     x, y, vx, vy = k.x, k.y, k.vx, k.vy
     out = []
     slack = limit / rate
-    remembered = [p[:2] for p in near.values() if p[2] != k.tick] if near else ()
-    if remembered or k.obstacle_points:  # (the reaches only for points to test)
+    points: tuple[Point, ...] | list[Point] = k.obstacle_points
+    if near:
+        tick = k.tick
+        points = [*points, *(p[:2] for p in near.values() if p[2] != tick)]
+    if points:  # (the reaches only for points to test)
         closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
         receding2 = binding_reach(0.0, reach, brake, rate, slack)
-        for ox, oy in chain(k.obstacle_points, remembered) if remembered else k.obstacle_points:
+        for ox, oy in points:
             dx, dy = x - ox, y - oy
             d2 = dx * dx + dy * dy
             if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
@@ -165,24 +171,30 @@ def accel_constraints(
                     out.append(c)
                     if kept_by is not None:
                         return out
-    if not centres:
+    if not k.neighbours:
         return out
+    pair = reach + body.radius
     pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
     receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
-    for (ox, oy), nb in zip(centres, k.neighbours):
-        dx, dy = x - ox, y - oy
+    # binding_reach(w, ...) closing, as the polynomial far = c0 + w (c1 + w c2), its
+    # coefficients raised by ROUNDING so that it is never below binding_reach's floats.
+    c0 = (pair + slack * slack / pair_brake) * ROUNDING
+    c1 = (2.0 * slack + pair_brake / rate) / pair_brake * ROUNDING
+    c2 = ROUNDING / pair_brake
+    tick, dt = k.tick, body.dt
+    for nb in k.neighbours:
+        nvx, nvy = nb.vx, nb.vy
+        age = (tick - nb.tick) * dt  # Neighbour.at inline, the same floats: the hot path
+        dx, dy = x - (nb.x + nvx * age), y - (nb.y + nvy * age)
         d2 = dx * dx + dy * dy
+        wx, wy = vx - nvx, vy - nvy
         if d2 >= receding2:
-            wx, wy = vx - nb.vx, vy - nb.vy
             if dx * wx + dy * wy >= 0.0:
                 continue  # beyond reach, receding
-            # binding_reach(|w|_1, ...) inline (|w| is at most its L1 norm): the hot path
-            w = abs(wx) + abs(wy)
-            far = pair + ((w + slack) ** 2 + pair_brake * w / rate) / pair_brake
+            w = abs(wx) + abs(wy)  # |w| is at most its L1 norm
+            far = c0 + w * (c1 + w * c2)
             if d2 >= far * far:
                 continue  # beyond reach, closing
-        else:
-            wx, wy = vx - nb.vx, vy - nb.vy
         if d2 <= EPS * EPS:
             continue
         c = barrier(dx, dy, wx, wy, pair, pair_brake, rate, 0.5)
@@ -194,7 +206,7 @@ def accel_constraints(
 
 
 def filter_accel(
-    gains: ControllerGains, body: Body, k: Knowledge, near: Near, centres: list[Point], u: tuple[float, float]
+    gains: ControllerGains, body: Body, k: Knowledge, near: Near, u: tuple[float, float]
 ) -> tuple[float, float]:
     """The acceleration closest to `u` (|u| <= max_accel) that keeps every barrier.
 
@@ -203,9 +215,9 @@ def filter_accel(
     takes every barrier that could bind anywhere in the disc."""
     if not active(gains, body):
         return u
-    if not accel_constraints(gains, body, k, near, centres, math.hypot(*u), kept_by=u):
+    if not accel_constraints(gains, body, k, near, math.hypot(*u), kept_by=u):
         return u  # nothing binds: the nominal command, untouched
-    return closest_feasible(u, accel_constraints(gains, body, k, near, centres, body.max_accel), body.max_accel)
+    return closest_feasible(u, accel_constraints(gains, body, k, near, body.max_accel), body.max_accel)
 
 
 # --- the quadratic program: closest point of a disc cut by half-planes -----------------------
@@ -289,9 +301,7 @@ def closest_feasible(u: tuple[float, float], cs: list[Constraint], radius: float
 # --- the car -----------------------------------------------------------------------------------
 
 
-def speed_limits(
-    gains: ControllerGains, body: Body, k: Knowledge, near: Near, centres: list[Point], steer: float
-) -> tuple[float, float]:
+def speed_limits(gains: ControllerGains, body: Body, k: Knowledge, near: Near, steer: float) -> tuple[float, float]:
     """(lowest, highest) speed whose closing rate on every barrier stays within braking.
 
     The car commands its speed, so its barrier is h >= 0 itself: the closing rate toward a
@@ -303,7 +313,7 @@ def speed_limits(
     lo, hi = -body.max_speed, body.max_speed
     ex, ey = math.cos(k.theta) * math.cos(steer), math.sin(k.theta) * math.cos(steer)
     others = [(ox, oy, reach, 1.0) for ox, oy in sensed(k, near)]
-    others += [(x, y, reach + body.radius, 0.5) for x, y in centres]
+    others += [(x, y, reach + body.radius, 0.5) for x, y in centres_at(k.neighbours, k.tick, body.dt)]
     for ox, oy, margin, share in others:
         dx, dy = k.x - ox, k.y - oy
         d = math.hypot(dx, dy)
@@ -323,7 +333,6 @@ def filter_car(
     body: Body,
     k: Knowledge,
     near: Near,
-    centres: list[Point],
     speed: float,
     steer: float,
     creep: float,
@@ -332,7 +341,7 @@ def filter_car(
     at `creep`, steering the other way so that it still turns toward where it wanted to go."""
     if not active(gains, body):
         return speed, steer
-    lo, hi = speed_limits(gains, body, k, near, centres, steer)
+    lo, hi = speed_limits(gains, body, k, near, steer)
     if lo <= speed <= hi:
         return speed, steer
     if lo > hi:

@@ -46,8 +46,7 @@ def nb(i, x, y, vx=0.0, vy=0.0, tick=0) -> Neighbour:
 
 
 def filtered(k: Knowledge, u, near=None, g=G, body=BODY):
-    centres = [n.at(k.tick, body.dt) for n in k.neighbours]
-    return safety.filter_accel(g, body, k, near or {}, centres, u)
+    return safety.filter_accel(g, body, k, near or {}, u)
 
 
 # --- the quadratic program ------------------------------------------------------------------
@@ -177,7 +176,7 @@ def test_seed_point_masses_have_no_filter():
     assert not safety.active(G, unlimited)
     assert not safety.active(dataclasses.replace(G, safety=False), BODY)
     u = (5.0, 0.0)
-    assert safety.filter_accel(G, unlimited, know(vx=1.0, points=[(0.2, 0.0)]), {}, [], u) is u
+    assert safety.filter_accel(G, unlimited, know(vx=1.0, points=[(0.2, 0.0)]), {}, u) is u
 
 
 # --- the car ------------------------------------------------------------------------------
@@ -185,16 +184,16 @@ def test_seed_point_masses_have_no_filter():
 
 def test_car_speed_is_held_within_braking_of_the_point_ahead():
     k = know(theta=0.0, points=[(0.75, 0.0)])
-    lo, hi = safety.speed_limits(G, CAR, k, {}, [], 0.0)
+    lo, hi = safety.speed_limits(G, CAR, k, {}, 0.0)
     assert hi == pytest.approx(math.sqrt(2.0 * 1.0 * (0.75 - 0.25)))
     assert lo == -CAR.max_speed  # nothing behind
-    speed, steer = safety.filter_car(G, CAR, k, {}, [], 1.0, 0.3, 0.1)
+    speed, steer = safety.filter_car(G, CAR, k, {}, 1.0, 0.3, 0.1)
     assert speed == pytest.approx(hi) and steer == 0.3
 
 
 def test_blocked_car_backs_up_turning_the_other_way():
     k = know(theta=0.0, points=[(0.24, 0.0)])  # a wall inside the margin, straight ahead
-    speed, steer = safety.filter_car(G, CAR, k, {}, [], 0.5, 0.6, 0.1)
+    speed, steer = safety.filter_car(G, CAR, k, {}, 0.5, 0.6, 0.1)
     assert speed == pytest.approx(-0.1) and steer == -0.6
 
 
@@ -204,20 +203,38 @@ def test_blocked_car_backs_up_turning_the_other_way():
 def test_a_corner_seen_before_is_still_kept_clear_of():
     body = BODY
     seen = know(points=[(0.5, 0.3)], tick=0)
-    near = safety.recall({}, body, seen, [])
+    near = safety.recall({}, body, seen)
     later = know(x=0.1, vx=1.0, tick=5)  # the ring no longer sees it
-    near = safety.recall(near, body, later, [])
+    near = safety.recall(near, body, later)
     assert [(x, y) for x, y, _ in near.values()] == [(0.5, 0.3)]
     assert safety.sensed(later, near) == [(0.5, 0.3)]
     # forgotten after NEAR_S, or when a ray of this tick passes it freely
-    assert not safety.recall(near, body, know(x=0.1, tick=5 + round(safety.NEAR_S / body.dt) + 1), [])
+    assert not safety.recall(near, body, know(x=0.1, tick=5 + round(safety.NEAR_S / body.dt) + 1))
     ray = (math.atan2(0.3, 0.4), 1.15, False)
-    assert not safety.recall(near, body, know(x=0.1, rays=[ray], tick=6), [])
+    assert not safety.recall(near, body, know(x=0.1, rays=[ray], tick=6))
 
 
 def test_a_return_on_a_heard_neighbour_is_not_remembered():
     k = know(points=[(0.35, 0.0)], neighbours=[nb(1, 0.5, 0.0)])
-    assert safety.recall({}, BODY, k, [(0.5, 0.0)]) == {}
+    assert safety.recall({}, BODY, k) == {}
+
+
+def test_a_memory_with_nothing_new_or_forgotten_is_kept_as_it_was():
+    near = safety.recall({}, BODY, know(points=[(0.5, 0.3)], tick=0))
+    assert safety.recall(near, BODY, know(x=0.05, tick=1)) is near  # the same dict: no new state
+
+
+def test_a_neighbour_is_placed_where_its_broadcast_puts_it():
+    """The filter's neighbour loop places a neighbour inline: as `Neighbour.at` does."""
+    heard = nb(1, 0.9, 0.1, vx=-1.0, vy=0.2, tick=3)  # heard 4 ticks ago, moving on since
+    k = know(vx=1.0, neighbours=[heard], tick=7)
+    ox, oy = heard.at(k.tick, BODY.dt)
+    reach = BODY.radius + G.safety_margin
+    brake = 2.0 * G.safety_brake * BODY.max_accel
+    expected = safety.barrier(
+        k.x - ox, k.y - oy, k.vx - heard.vx, k.vy - heard.vy, reach + BODY.radius, brake, G.safety_rate, 0.5
+    )
+    assert safety.accel_constraints(G, BODY, k, {}, BODY.max_accel) == [expected]
 
 
 # --- the polar histogram and passages -------------------------------------------------------
