@@ -22,7 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarmrt.transport.bus import Bus, free_endpoint
-from swarmrt.transport.process import LEAN_ZENOH_RUNTIME, set_parent_death_signal, start_forkserver, stop_forkserver
+from swarmrt.transport.process import (
+    LEAN_ZENOH_RUNTIME,
+    end_processes,
+    set_parent_death_signal,
+    start_forkserver,
+    stop_forkserver,
+)
 
 PAYLOAD = 200  # bytes each way: about a sense (and more than a cmd)
 STOP = -1  # the tick that tells an agent to leave
@@ -158,10 +164,6 @@ def bare_loop(agents: int, ticks: int) -> BareResult:
             world_cpu_ms_per_tick=1000 * result["tick_cpu_s"] / ticks,
         )
     finally:
-        for proc in children:
-            proc.join(2.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(1.0)
+        end_processes(children, 2.0)
         router.close()
         stop_forkserver()

@@ -18,7 +18,6 @@ import multiprocessing.connection
 import os
 import signal
 import socket
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from swarmrt.run.rundir import ProcessRow, RunDir
 from swarmrt.transport.process import (
     ProcessSpec,
     child_main,
+    end_processes,
     start_forkserver,
     stop_forkserver,
 )
@@ -122,20 +122,9 @@ def run_agents(
                 reported |= done
                 write_processes()
         if interrupted:
-            for p in children.values():
-                if p.is_alive():
-                    p.terminate()
-            deadline = time.monotonic() + STOP_GRACE
-            for p in children.values():
-                p.join(max(0.0, deadline - time.monotonic()))
-                if p.is_alive():
-                    p.kill()
-                    p.join(1.0)
+            end_processes(children.values(), 0.0, term_grace=STOP_GRACE)
     finally:
-        for p in children.values():  # an exception above: leave nothing behind
-            if p.is_alive():
-                p.kill()
-                p.join(1.0)
+        end_processes(children.values(), 0.0, term_grace=0.0)  # an exception above: leave nothing behind
         write_processes()
         stop_forkserver()
         for sig, handler in previous.items():

@@ -54,6 +54,7 @@ from swarmrt.transport.bus import Bus, free_endpoint, is_loopback_endpoint
 from swarmrt.transport.process import (
     ProcessSpec,
     child_main,
+    end_processes,
     start_forkserver,
     stop_forkserver,
 )
@@ -168,20 +169,8 @@ class Supervisor:
         self.restarts.due.clear()
         if self.bus is not None:
             self.bus.put(self.bus.keys.ctl, encode(Ctl("stop", {}, self.secret)))
-        deadline = time.monotonic() + STOP_GRACE
-        others = [
-            p for key, p in self.children.items() if key != ("recorder", 0)
-        ]  # the recorder goes last: stop_recorder
-        for proc in others:
-            proc.join(max(0.0, deadline - time.monotonic()))
-        for proc in others:
-            if proc.is_alive():
-                proc.terminate()
-        for proc in others:
-            proc.join(1.0)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(1.0)
+        others = [p for key, p in self.children.items() if key != ("recorder", 0)]  # the recorder goes last
+        end_processes(others, STOP_GRACE)
         self.write_processes()
 
     # --- failures, restarts, faults ---------------------------------------------------
@@ -526,13 +515,10 @@ class Supervisor:
             args["supervisor_rejected"] = summary.get("rejected_messages", 0) - receivers_rejected(self.analysis)
             args["rejected_messages"] = summary.get("rejected_messages", 0)
             self.bus.put(self.bus.keys.ctl, encode(Ctl("record_stop", args, self.secret)))
-            proc.join(30.0)  # it writes out its queue and the summary section
-        if proc.is_alive():
-            proc.terminate()
-            proc.join(5.0)
-        if proc.is_alive():
-            proc.kill()
-            proc.join(1.0)
+            asked = 30.0  # it writes out its queue and the summary section
+        else:
+            asked = 0.0
+        end_processes([proc], asked, term_grace=5.0)
         self.write_processes()
 
     def spawn_viz(self) -> None:

@@ -23,7 +23,9 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from multiprocessing.process import BaseProcess
 from types import FrameType
 
 from swarmrt.core.schema import WorldConfig
@@ -210,3 +212,22 @@ def stop_forkserver() -> None:
     stop = getattr(forkserver._forkserver, "_stop", None)  # stdlib's own cleanup hook
     if stop is not None:
         stop()
+
+
+def end_processes(procs: Iterable[BaseProcess], grace: float, term_grace: float = 1.0) -> None:
+    """Leave none of `procs` behind: up to `grace` s in all for them to exit on their own
+    (they were asked, or are about to finish), then SIGTERM and up to `term_grace` s more,
+    then SIGKILL."""
+    procs = list(procs)
+    deadline = time.monotonic() + grace
+    for proc in procs:
+        proc.join(max(0.0, deadline - time.monotonic()))
+    alive = [p for p in procs if p.is_alive()]
+    for proc in alive:
+        proc.terminate()
+    deadline = time.monotonic() + term_grace
+    for proc in alive:
+        proc.join(max(0.0, deadline - time.monotonic()))
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
