@@ -55,11 +55,9 @@ class ObstacleMinimum:
     if every agent were evaluated every tick.
     """
 
-    def __init__(self, obstacles: Obstacles, n: int, agent_radius: float):
+    def __init__(self, obstacles: Obstacles, n: int):
         self.obstacles = obstacles
-        self.agent_radius = agent_radius
         self.distance = np.full(n, np.inf)  # running minimum distance
-        self.clearance = np.full(n, np.inf)  # running minimum of distance - agent_radius
         self.exact = np.full(n, -np.inf)  # the last evaluated distance
         self.moved = np.zeros(n)  # path since then
 
@@ -73,7 +71,6 @@ class ObstacleMinimum:
         self.exact[due] = distance
         self.moved[due] = 0.0
         self.distance[due] = np.minimum(self.distance[due], distance)
-        self.clearance[due] = np.minimum(self.clearance[due], distance - self.agent_radius)
 
 
 def square_distances(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -187,7 +184,7 @@ class RunAnalysis:
         self.path = np.zeros(self.n)
         self.path_to_goal = np.zeros(self.n)
         self.time_to_goal = np.full(self.n, np.nan)
-        self.obstacle_minimum = ObstacleMinimum(self.obstacles, self.n, info.agent_radius)
+        self.obstacle_minimum = ObstacleMinimum(self.obstacles, self.n)
         self.separation_minimum = SeparationMinimum(self.n)
         self.final = np.zeros((self.n, 2))
         self.pairs_in_contact: set[tuple[int, int]] = set()
@@ -247,7 +244,9 @@ class RunAnalysis:
 
     @property
     def min_clearance(self) -> np.ndarray:
-        return self.obstacle_minimum.clearance
+        """The running minimum of distance - radius: that of the distance, less the radius
+        (rounding is monotone, so the two are the same floats)."""
+        return self.obstacle_minimum.distance - self.info.agent_radius
 
     @property
     def min_separation(self) -> float:
@@ -303,7 +302,7 @@ class RunAnalysis:
 
     def summary(self) -> RunFigures:
         """The run summary's figures that the stream determines."""
-        roles = self.info.roles
+        roles, clearance = self.info.roles, self.min_clearance
         per_agent: list[AgentRow] = []
         for i in range(self.n):
             reached = not math.isnan(self.time_to_goal[i])
@@ -315,7 +314,7 @@ class RunAnalysis:
                     "time_to_goal": round_figure(self.time_to_goal[i]) if reached else None,
                     "path_length": round_figure(self.path[i]),
                     "path_length_to_goal": round_figure(self.path_to_goal[i]) if reached else None,
-                    "min_clearance": round_figure(self.min_clearance[i]),
+                    "min_clearance": round_figure(clearance[i]),
                     "min_obstacle_distance": round_figure(self.min_obstacle_distance[i]),
                     "final": [round_figure(v) for v in self.final[i]],
                 }
@@ -330,7 +329,7 @@ class RunAnalysis:
             "success_rate": round_figure(self.reached / self.n),
             "collisions": self.collisions.copy(),
             "min_separation": round_figure(self.min_separation),
-            "min_clearance": round_figure(float(self.min_clearance.min())),
+            "min_clearance": round_figure(float(clearance.min())),
             "messages": self.message_figures(),
             "late_ticks": self.counter_total("late_ticks", "world"),
             "agents_lost": self.event_counts.get("agent_lost", 0),
