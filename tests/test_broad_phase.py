@@ -208,15 +208,11 @@ def test_results_do_not_depend_on_the_agents_order(world, random):
 BOXES = st.lists(
     st.tuples(coordinate(-5, 5), coordinate(-5, 5), coordinate(0, 3), coordinate(0, 3)), min_size=1, max_size=20
 )
+QUERY_POINTS = st.lists(st.tuples(coordinate(-8, 8), coordinate(-8, 8)), max_size=20)
 
 
 @EXAMPLES
-@given(
-    BOXES,
-    st.lists(st.tuples(coordinate(-8, 8), coordinate(-8, 8)), max_size=20),
-    coordinate(0.0, 3.0),
-    coordinate(0.0, 4.0),
-)
+@given(BOXES, QUERY_POINTS, coordinate(0.0, 3.0), coordinate(0.0, 4.0))
 def test_cell_lists_find_every_box_within_reach(boxes, points, reach, cell):
     boxes = np.array([(x, y, x + w, y + h) for x, y, w, h in boxes])
     points = ref.as_array(points)
@@ -233,12 +229,7 @@ def test_cell_lists_find_every_box_within_reach(boxes, points, reach, cell):
 
 
 @EXAMPLES
-@given(
-    BOXES,
-    st.lists(st.tuples(coordinate(-8, 8), coordinate(-8, 8)), max_size=20),
-    coordinate(0.0, 3.0),
-    coordinate(0.0, 4.0),
-)
+@given(BOXES, QUERY_POINTS, coordinate(0.0, 3.0), coordinate(0.0, 4.0))
 def test_the_cell_table_and_the_sorted_keys_find_the_same_candidates(boxes, points, reach, cell):
     """A grid of few cells per item looks its cells up in a table: the same pairs, in the same order."""
     boxes = np.array([(x, y, x + w, y + h) for x, y, w, h in boxes])
