@@ -1,7 +1,7 @@
 """`swarmrt experiment`, the running: every missing run of the plan, `jobs` at a time.
 
-Each run is one `run_launch` in lockstep in a process of its own (spawned, in its own
-session), so a crash, a hang or a leak in one run cannot touch the others, and each run
+Each run is one `run_launch` in lockstep in a process of its own (forked by a forkserver
+that has the run's modules loaded already, in its own session), so a crash, a hang or a leak in one run cannot touch the others, and each run
 is exactly what `swarmrt launch` would give. Its output goes to `OUT/logs/<run_id>.log`,
 its summary to `OUT/runs/<run_id>/summary.json`. Ctrl-C (or SIGTERM) stops the running
 launches cleanly and together: each writes its summary as an interrupted run, which is run
@@ -28,8 +28,21 @@ from swarmrt.run.launching import LaunchRequest, run_launch
 from swarmrt.run.supervisor import EXIT_INTERRUPTED
 from swarmrt.run.sweep_plots import make_plots
 from swarmrt.run.sweep_tables import write_tables
+from swarmrt.transport.process import stop_forkserver
 
 STOP_WAIT = 10.0  # s for an interrupted run to write its summary and leave
+# What a run imports, loaded once into the runs' forkserver rather than by every run: a
+# fresh interpreter spent ~0.3 s of CPU per run on them, a sixth of an 8-agent run. The
+# CLI comes along as the `swarmrt` console script is every child's main module.
+RUN_PRELOAD = [
+    "numpy",
+    "zenoh",
+    "swarmrt.cli.app",
+    "swarmrt.run.launching",
+    "swarmrt.run.inprocess",
+    "swarmrt.tools.log_writer",
+    "agents.apf",
+]
 
 
 def launch_request(exp: Experiment, plan: RunPlan) -> LaunchRequest:
@@ -79,7 +92,10 @@ class Sweep:
         self.active: dict[str, BaseProcess] = {}
         self.lock = threading.Lock()
         self.stopping = False
-        self.ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: nothing of this one's threads
+        # A forkserver starts as a fresh interpreter, so the runs it forks inherit nothing
+        # of this process's threads (the worker pool, the progress display).
+        self.ctx = multiprocessing.get_context("forkserver")
+        self.ctx.set_forkserver_preload(RUN_PRELOAD)
 
     def run_one(self, plan: RunPlan) -> tuple[RunPlan, str | None]:
         """One run in its own process, from a worker thread; the error, if it failed."""
@@ -217,6 +233,7 @@ class Sweep:
                         queue_.clear()
                         self.stop_all(pending)
         finally:
+            stop_forkserver()  # it would follow this process out, but not before the caller looks
             if threading.current_thread() is threading.main_thread():
                 signal.signal(signal.SIGTERM, previous)
         self.write_outputs(plots=True)
