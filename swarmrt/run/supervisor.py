@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import multiprocessing
+import multiprocessing.connection
 import os
 import queue
 import signal
@@ -62,6 +63,7 @@ from swarmrt.transport.process import (
 STARTUP_TIMEOUT = 60.0  # s for every process to come alive
 REMOTE_STARTUP_TIMEOUT = 300.0  # s for agents started elsewhere (`swarmrt agents`) to come alive
 STOP_GRACE = 3.0  # s for children to leave after `stop` before they are killed
+CHECK_PERIOD = 0.05  # s between looks for children that exited or hung
 HUNG_GRACE = 0.5  # s a process may linger after its liveliness token vanished before it is killed as hung
 EXIT_INTERRUPTED = 130
 EXIT_WORLD_LOST = 3
@@ -176,21 +178,27 @@ class Supervisor:
     # --- failures, restarts, faults ---------------------------------------------------
 
     def check_children(self) -> None:
-        """Handle every child that exited, kill the hung ones, start the restarts that are due."""
+        """Handle every child that exited, kill the hung ones, start the restarts that are due.
+
+        The exits are found by one poll of every child's sentinel: asking each child
+        `is_alive()` is a poll apiece, which at 200 agents was most of this process's CPU."""
         now = time.monotonic()
-        for key, proc in list(self.children.items()):
-            if key in self.handled:
-                continue
+        running = {proc.sentinel: key for key, proc in self.children.items() if key not in self.handled}
+        exited = set(multiprocessing.connection.wait(list(running), timeout=0))
+        for sentinel in [s for s in running if s in exited]:
+            key = running[sentinel]
+            proc = self.children[key]
             if not proc.is_alive():
                 self.handled.add(key)
                 self.vanished.pop(key, None)
                 self.on_exit(key, proc.exitcode)
-            elif key in self.vanished and now - self.vanished[key] > HUNG_GRACE:
-                # Its liveliness lease expired but the process is there: hung (SIGSTOP, a
-                # deadlock). Kill it, so it cannot come back and command a body twice.
-                del self.vanished[key]
-                self.emit("process_hung", "warn", role=key[0], id=key[1], pid=proc.pid)
-                proc.kill()
+        for key in [k for k, since in self.vanished.items() if now - since > HUNG_GRACE and k not in self.handled]:
+            # Its liveliness lease expired but the process is there: hung (SIGSTOP, a
+            # deadlock). Kill it, so it cannot come back and command a body twice.
+            del self.vanished[key]
+            proc = self.children[key]
+            self.emit("process_hung", "warn", role=key[0], id=key[1], pid=proc.pid)
+            proc.kill()
         for key in self.restarts.take_due(now):
             self.respawn(key, automatic=True)
 
@@ -477,9 +485,12 @@ class Supervisor:
     def watch(self) -> None:
         """Show progress until the world finishes, everyone arrived, the world died or the user stops."""
         with RunProgress(self.console, self.cfg.world.name, self.cfg.ticks, self.cfg.agents.count) as progress:
+            checked = 0.0
             while not (self.finished or self.interrupted or self.world_lost):
                 self.pump(0.1)
-                self.check_children()
+                if time.monotonic() - checked >= CHECK_PERIOD:  # messages come many times a tick
+                    checked = time.monotonic()
+                    self.check_children()
                 self.chaos_step()
                 reached = self.analysis.reached if self.analysis else 0
                 progress.update(self.tick, self.sim_time, time.monotonic() - self.wall_start, reached)
