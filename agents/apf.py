@@ -40,6 +40,7 @@ from agents.interface import (
     non_negative,
     param,
     positive,
+    slot_init,
 )
 
 WANDER = 1  # sub-stream of ESCAPE_STREAM for the wander noise: default_rng([seed, ESCAPE_STREAM, id, tick, WANDER])
@@ -87,6 +88,7 @@ class Params:
 ControllerGains = Params  # the name the laws below take their gains by
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Memory:
     """The controller's state between ticks: stall detector and escape."""
@@ -127,6 +129,7 @@ def evolve(mem: Memory, **changes) -> Memory:
     return Memory(*values)
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class State:
     """What one agent carries from tick to tick: the stall detector and escape, the
@@ -138,6 +141,7 @@ class State:
     seen: dict = field(default_factory=dict)
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Sight:
     """What escape = "auto" goes by this tick: the returns it remembers (agents.gap) and

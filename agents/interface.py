@@ -13,9 +13,10 @@ the `swarmrt.controllers` entry-point group (docs/controllers.md).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from swarmrt.core.fields import (
     box,
@@ -29,6 +30,40 @@ from swarmrt.core.fields import (
 )
 from swarmrt.core.fields import opt as param
 from swarmrt.core.schema import ESCAPE_STREAM
+
+T = TypeVar("T")
+
+
+def slot_init(cls: type[T]) -> type[T]:
+    """A frozen slotted dataclass whose `__init__` stores each field straight into its slot.
+
+    A frozen dataclass's generated `__init__` sets each field with
+    `object.__setattr__(self, name, value)`, a look-up by name apiece; storing through the
+    slot's descriptor costs about half, and the knowledge, each neighbour record and the
+    controller's memory are built for every agent every tick. The fields, their defaults
+    (a factory's too), keywords, equality, hash and immutability are the dataclass's."""
+    assert dataclasses.is_dataclass(cls) and not hasattr(cls, "__post_init__")
+    env: dict[str, Any] = {"_MISSING": dataclasses.MISSING}
+    args, body = [], []
+    for i, f in enumerate(dataclasses.fields(cls)):
+        assert f.init and not f.kw_only
+        env[f"_set{i}"] = cls.__dict__[f.name].__set__
+        if f.default is not dataclasses.MISSING:
+            env[f"_default{i}"] = f.default
+            args.append(f"{f.name}=_default{i}")
+        elif f.default_factory is not dataclasses.MISSING:
+            env[f"_factory{i}"] = f.default_factory
+            args.append(f"{f.name}=_MISSING")
+            body.append(f"    if {f.name} is _MISSING: {f.name} = _factory{i}()")
+        else:
+            args.append(f.name)
+        body.append(f"    _set{i}(self, {f.name})")
+    exec(f"def __init__(self, {', '.join(args)}):\n" + "\n".join(body or ["    pass"]), env)  # noqa: S102
+    init = env["__init__"]
+    init.__qualname__ = f"{cls.__qualname__}.__init__"
+    cls.__init__ = init  # type: ignore[method-assign]
+    return cls
+
 
 __all__ = [
     "ESCAPE_STREAM",
@@ -47,6 +82,7 @@ __all__ = [
     "positive",
     "positive_finite",
     "probability",
+    "slot_init",
 ]
 
 
@@ -67,6 +103,7 @@ class Body:
     axle: float = 0.05  # differential_drive: distance between the wheels (agents.axle)
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Neighbour:
     """A neighbour's broadcast state as it reached this agent through the radio."""
@@ -96,6 +133,7 @@ def centres_at(neighbours, tick: int, dt: float) -> list[tuple[float, float]]:
     return out
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Knowledge:
     """Everything one agent knows at one tick: odometry, sensed points, goal, neighbours.
@@ -130,6 +168,7 @@ class Knowledge:
     rays: tuple[tuple[float, float, bool], ...] = ()
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Command:
     """(ax, ay) for a double integrator, (speed, steer) for the car; `note` becomes an event."""

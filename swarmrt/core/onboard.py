@@ -112,6 +112,8 @@ class Onboard:
         self.nbr_sent = 0
         self.heard: dict[int, list[Nbr]] = defaultdict(list)  # by the sender's tick
         self.neighbours: dict[int, Neighbour] = {}
+        self.order: tuple[int, ...] = ()  # the ids of `neighbours`, sorted (kept while no id comes or goes)
+        self.known: tuple[Neighbour, ...] = ()  # their records in that order (kept while none changes)
         # What the goal in force means for this agent, worked out when the goal changes:
         # (goal, its point, leader, mission kind, goal radius, slot).
         self.resolved: tuple = (None, goal_of(None, self.id, self.own_goal), None, "goal", 0.0, None)
@@ -172,12 +174,15 @@ class Onboard:
         tick = sense.tick
         neighbours, received_at = self.neighbours, self.received_at
         due = sense.nbr if self.radio is None else self.due(sense)
+        changed = came_or_went = False
         if due:
             records = self.records.at(tick)
             for msg in due:
                 sender = msg.id
                 known = neighbours.get(sender)
-                if known is not None and known.tick >= msg.tick:
+                if known is None:
+                    came_or_went = True
+                elif known.tick >= msg.tick:
                     continue  # jitter reordered it behind a newer broadcast from the same sender
                 key = (sender, msg.seq)
                 record = records.get(key)
@@ -187,6 +192,7 @@ class Onboard:
                     )
                 neighbours[sender] = record
                 received_at[sender] = tick
+                changed = True
         # Forget a neighbour not heard from for a while, counted from when its last
         # broadcast arrived (not when it was sent: with latency everything is old). None is
         # that old before `sweep_at` (the oldest arrival's tick + the timeout, or less).
@@ -197,16 +203,21 @@ class Onboard:
             stale = tick - timeout
             for i in [i for i, at in received_at.items() if at <= stale]:
                 del neighbours[i], received_at[i]
+                changed = came_or_went = True
             self.sweep_at = min(received_at.values(), default=tick) + timeout
+        if changed:
+            if came_or_went:
+                self.order = tuple(sorted(neighbours))
+            self.known = tuple(map(neighbours.__getitem__, self.order))
         self.last_tick = tick
         if self.upcoming:
             self.activate(tick)
         if self.resolved[0] is not self.goal:
             self.resolve()
         _, goal, leader, mission, goal_radius, slot = self.resolved
-        known_now = tuple(map(neighbours.__getitem__, sorted(neighbours)))
+        known_now = self.known
         points, rays = self.readings(sense)
-        if known_now:
+        if known_now and points:
             points = self.unexplained(points, known_now, tick)
         return Knowledge(  # positionally, in the order of its fields: this runs for every agent every tick
             self.id,
@@ -283,24 +294,21 @@ class Onboard:
     def readings(self, sense: Sense) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float, bool], ...]]:
         """The IR returns as world-frame points, placed with the agent's own odometry, and
         for the IR ring its rays in the world frame: (angle, reach from the centre,
-        returned), a ray that returned nothing reaching the sensor's range. One pass: a
-        returned ray's angle and reach are its point's bearing and distance."""
+        returned), a ray that returned nothing reaching the sensor's range. A returned
+        ray's angle and reach are its point's bearing and distance."""
         radius, x, y, theta = self.body.radius, sense.x, sense.y, sense.theta
         cos, sin, inf = math.cos, math.sin, math.inf
-        ring = self.ir_range is not None
-        free = radius + self.ir_range if self.ir_range is not None else inf
-        points: list[tuple[float, float]] = []
-        rays: list[tuple[float, float, bool]] = []
-        for r, b in zip(sense.ranges, sense.bearings):
-            a = theta + b
-            if r != inf:
-                d = r + radius
-                points.append((x + d * cos(a), y + d * sin(a)))
-                if ring:
-                    rays.append((a, d, True))
-            elif ring:
-                rays.append((a, free, False))
-        return tuple(points), tuple(rays)
+        ranges, bearings = sense.ranges, sense.bearings
+        if self.ir_range is None:
+            hits = [(theta + b, r + radius) for r, b in zip(ranges, bearings) if r != inf]
+            return tuple([(x + d * cos(a), y + d * sin(a)) for a, d in hits]), ()
+        free = radius + self.ir_range
+        if ranges.count(inf) == len(ranges):  # no return (most ticks of most agents): every ray free
+            return (), tuple([(theta + b, free, False) for b in bearings])
+        rays = tuple(
+            [(theta + b, free, False) if r == inf else (theta + b, r + radius, True) for r, b in zip(ranges, bearings)]
+        )
+        return tuple([(x + d * cos(a), y + d * sin(a)) for a, d, hit in rays if hit]), rays
 
     def counters(self) -> dict:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""
