@@ -35,7 +35,6 @@ from agents.interface import (
     Command,
     Knowledge,
     Neighbour,
-    centres_at,
     fraction,
     non_negative,
     param,
@@ -614,7 +613,7 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
     guarded, auto = safety.active(gains, body), gains.escape == "auto"
     sight = None
     if auto:
-        static = gap.static_returns(body, k, centres_at(k.neighbours, k.tick, body.dt) if k.neighbours else [])
+        static = gap.static_returns(body, k)
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
     if guarded:

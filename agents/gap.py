@@ -50,11 +50,10 @@ def wrap(a: float) -> float:
 # --- the memory of sensed points ----------------------------------------------------------
 
 
-def static_returns(body: Body, k: Knowledge, centres: list[Point]) -> tuple[Point, ...]:
-    """This tick's returns that no heard neighbour's body (its centre in `centres`)
-    explains: walls and obstacles, and bodies whose broadcasts were lost, which the rays
-    erase once they move on."""
-    return unexplained_points(k.obstacle_points, centres, body.radius)
+def static_returns(body: Body, k: Knowledge) -> tuple[Point, ...]:
+    """This tick's returns that no heard neighbour's body explains: walls and obstacles,
+    and bodies whose broadcasts were lost, which the rays erase once they move on."""
+    return unexplained_points(k.obstacle_points, k.neighbours, k.tick, body.dt, body.radius)
 
 
 def remember(seen: dict[Cell, int], k: Knowledge, static: tuple[Point, ...], dt: float) -> dict[Cell, int]:

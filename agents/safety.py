@@ -78,7 +78,7 @@ def recall(near: Near, body: Body, k: Knowledge, static: tuple[Point, ...] | Non
             return near  # nothing near, as before: the same (empty) memory
     fresh = [(x, y) for x, y in points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
     if static is None and fresh and k.neighbours:
-        fresh = list(unexplained_points(fresh, centres_at(k.neighbours, k.tick, body.dt), body.radius))
+        fresh = list(unexplained_points(fresh, k.neighbours, k.tick, body.dt, body.radius))
     out: Near = {}
     oldest = k.tick - NEAR_S / body.dt
     for x, y in fresh:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict, deque
 
-from agents.interface import Body, Command, Knowledge, Neighbour, centres_at
+from agents.interface import Body, Command, Knowledge, Neighbour
 from swarmrt.core.channel import Radio, broadcast_period, broadcasts_at, radio_stats
 from swarmrt.core.messages import Cmd, Goal, Nbr, Sense
 from swarmrt.core.missions import goal_of, slot_of
@@ -39,21 +39,31 @@ class Records:
         return self.by_key
 
 
-def unexplained_points(points, centres, radius: float) -> tuple[tuple[float, float], ...]:
+def unexplained_points(points, neighbours, tick: int, dt: float, radius: float) -> tuple[tuple[float, float], ...]:
     """The sensed points no heard neighbour's body explains: a return within BODY_MATCH of
-    a neighbour's surface, where its broadcast (moved on by its velocity: `centres`) puts
-    it, is that neighbour; walls, obstacles and bodies whose broadcasts did not arrive
-    are not."""
-    if not centres or not points:
+    a neighbour's surface, where its broadcast (moved on by its velocity to `tick`: the
+    floats of `centres_at`) puts it, is that neighbour; walls, obstacles and bodies whose
+    broadcasts did not arrive are not. A neighbour is moved on only once a point needs
+    it: most points are explained by one of the first, or there are none."""
+    if not neighbours or not points:
         return tuple(points)
     reach2 = (radius + max(BODY_MATCH * radius, 0.02)) ** 2
+    centres: list[tuple[float, float]] = []  # those of the neighbours moved on so far, in order
+    rest = iter(neighbours)
     out = []
     for px, py in points:
         for cx, cy in centres:
             if (px - cx) * (px - cx) + (py - cy) * (py - cy) <= reach2:
                 break
         else:
-            out.append((px, py))
+            for nb in rest:
+                age = (tick - nb.tick) * dt
+                cx, cy = nb.x + nb.vx * age, nb.y + nb.vy * age
+                centres.append((cx, cy))
+                if (px - cx) * (px - cx) + (py - cy) * (py - cy) <= reach2:
+                    break
+            else:
+                out.append((px, py))
     return tuple(out)
 
 
@@ -289,7 +299,7 @@ class Onboard:
         """
         if self.ir_bodies == "obstacle":
             return points
-        return unexplained_points(points, centres_at(neighbours, tick, self.body.dt), self.body.radius)
+        return unexplained_points(points, neighbours, tick, self.body.dt, self.body.radius)
 
     def readings(self, sense: Sense) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float, bool], ...]]:
         """The IR returns as world-frame points, placed with the agent's own odometry, and
