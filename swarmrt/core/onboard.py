@@ -26,7 +26,8 @@ class Records:
     """Neighbour records made from broadcasts, for the brains of one process. In the
     in-process backend one broadcast reaches every receiver as the same message; made into
     a record once (per tick) it is shared, as a `Neighbour` is immutable. A broadcast is
-    known by (sender, seq), which no other broadcast of the run repeats."""
+    known by (sender, seq), which no other broadcast of the run repeats. A brain alone in
+    its process (an agent process) has none: each broadcast it hears is a record for it alone."""
 
     def __init__(self) -> None:
         self.tick = -1
@@ -89,7 +90,7 @@ class Onboard:
 
     def __init__(self, cfg: WorldConfig, agent_id: int, records: Records | None = None):
         self.id = agent_id
-        self.records = records if records is not None else Records()
+        self.records = records  # shared with the other brains of the process, if any
         self.role = cfg.role_of(agent_id)
         controller = cfg.controller_for(agent_id)
         self.ir_bodies = controller.ir_bodies
@@ -186,7 +187,7 @@ class Onboard:
         due = sense.nbr if self.radio is None else self.due(sense)
         changed = came_or_went = False
         if due:
-            records = self.records.at(tick)
+            records = self.records.at(tick) if self.records is not None else None
             for msg in due:
                 sender = msg.id
                 known = neighbours.get(sender)
@@ -194,12 +195,11 @@ class Onboard:
                     came_or_went = True
                 elif known.tick >= msg.tick:
                     continue  # jitter reordered it behind a newer broadcast from the same sender
-                key = (sender, msg.seq)
-                record = records.get(key)
+                record = records.get((sender, msg.seq)) if records is not None else None
                 if record is None:
-                    record = records[key] = Neighbour(
-                        sender, msg.tick, msg.x, msg.y, msg.vx, msg.vy, msg.heading, msg.role
-                    )
+                    record = Neighbour(sender, msg.tick, msg.x, msg.y, msg.vx, msg.vy, msg.heading, msg.role)
+                    if records is not None:
+                        records[sender, msg.seq] = record
                 neighbours[sender] = record
                 received_at[sender] = tick
                 changed = True
