@@ -101,6 +101,7 @@ class Onboard:
         )
         self.program = load_program(controller.program)
         self.params = self.program.params(controller.params)
+        self.law = self.program.impl.control  # called straight, not through Program.control: every tick
         self.memory = self.program.initial_memory(self.params, self.body)
         self.period = broadcast_period(cfg.comms.rate, cfg.world.dt)
         # With the medium the world judges broadcasts: no radio on board.
@@ -177,7 +178,7 @@ class Onboard:
 
     def control(self, knowledge: Knowledge) -> Command:
         """The program's command for what the agent knows (its memory moves on)."""
-        command, self.memory = self.program.control(self.params, self.body, knowledge, self.memory)
+        command, self.memory = self.law(self.params, self.body, knowledge, self.memory)
         return command
 
     def know(self, sense: Sense) -> Knowledge:
