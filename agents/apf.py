@@ -35,11 +35,11 @@ from agents.interface import (
     Command,
     Knowledge,
     Neighbour,
-    centres_at,
     fraction,
     non_negative,
     param,
     positive,
+    slot_init,
 )
 
 WANDER = 1  # sub-stream of ESCAPE_STREAM for the wander noise: default_rng([seed, ESCAPE_STREAM, id, tick, WANDER])
@@ -87,6 +87,7 @@ class Params:
 ControllerGains = Params  # the name the laws below take their gains by
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Memory:
     """The controller's state between ticks: stall detector and escape."""
@@ -127,6 +128,7 @@ def evolve(mem: Memory, **changes) -> Memory:
     return Memory(*values)
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class State:
     """What one agent carries from tick to tick: the stall detector and escape, the
@@ -138,6 +140,7 @@ class State:
     seen: dict = field(default_factory=dict)
 
 
+@slot_init
 @dataclass(frozen=True, slots=True)
 class Sight:
     """What escape = "auto" goes by this tick: the returns it remembers (agents.gap) and
@@ -610,7 +613,7 @@ def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | No
     guarded, auto = safety.active(gains, body), gains.escape == "auto"
     sight = None
     if auto:
-        static = gap.static_returns(body, k, centres_at(k.neighbours, k.tick, body.dt) if k.neighbours else [])
+        static = gap.static_returns(body, k)
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
     if guarded:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict, deque
 
-from agents.interface import Body, Command, Knowledge, Neighbour, centres_at
+from agents.interface import Body, Command, Knowledge, Neighbour
 from swarmrt.core.channel import Radio, broadcast_period, broadcasts_at, radio_stats
 from swarmrt.core.messages import Cmd, Goal, Nbr, Sense
 from swarmrt.core.missions import goal_of, slot_of
@@ -26,7 +26,8 @@ class Records:
     """Neighbour records made from broadcasts, for the brains of one process. In the
     in-process backend one broadcast reaches every receiver as the same message; made into
     a record once (per tick) it is shared, as a `Neighbour` is immutable. A broadcast is
-    known by (sender, seq), which no other broadcast of the run repeats."""
+    known by (sender, seq), which no other broadcast of the run repeats. A brain alone in
+    its process (an agent process) has none: each broadcast it hears is a record for it alone."""
 
     def __init__(self) -> None:
         self.tick = -1
@@ -39,21 +40,31 @@ class Records:
         return self.by_key
 
 
-def unexplained_points(points, centres, radius: float) -> tuple[tuple[float, float], ...]:
+def unexplained_points(points, neighbours, tick: int, dt: float, radius: float) -> tuple[tuple[float, float], ...]:
     """The sensed points no heard neighbour's body explains: a return within BODY_MATCH of
-    a neighbour's surface, where its broadcast (moved on by its velocity: `centres`) puts
-    it, is that neighbour; walls, obstacles and bodies whose broadcasts did not arrive
-    are not."""
-    if not centres or not points:
+    a neighbour's surface, where its broadcast (moved on by its velocity to `tick`: the
+    floats of `centres_at`) puts it, is that neighbour; walls, obstacles and bodies whose
+    broadcasts did not arrive are not. A neighbour is moved on only once a point needs
+    it: most points are explained by one of the first, or there are none."""
+    if not neighbours or not points:
         return tuple(points)
     reach2 = (radius + max(BODY_MATCH * radius, 0.02)) ** 2
+    centres: list[tuple[float, float]] = []  # those of the neighbours moved on so far, in order
+    rest = iter(neighbours)
     out = []
     for px, py in points:
         for cx, cy in centres:
             if (px - cx) * (px - cx) + (py - cy) * (py - cy) <= reach2:
                 break
         else:
-            out.append((px, py))
+            for nb in rest:
+                age = (tick - nb.tick) * dt
+                cx, cy = nb.x + nb.vx * age, nb.y + nb.vy * age
+                centres.append((cx, cy))
+                if (px - cx) * (px - cx) + (py - cy) * (py - cy) <= reach2:
+                    break
+            else:
+                out.append((px, py))
     return tuple(out)
 
 
@@ -79,7 +90,7 @@ class Onboard:
 
     def __init__(self, cfg: WorldConfig, agent_id: int, records: Records | None = None):
         self.id = agent_id
-        self.records = records if records is not None else Records()
+        self.records = records  # shared with the other brains of the process, if any
         self.role = cfg.role_of(agent_id)
         controller = cfg.controller_for(agent_id)
         self.ir_bodies = controller.ir_bodies
@@ -90,6 +101,7 @@ class Onboard:
         )
         self.program = load_program(controller.program)
         self.params = self.program.params(controller.params)
+        self.law = self.program.impl.control  # called straight, not through Program.control: every tick
         self.memory = self.program.initial_memory(self.params, self.body)
         self.period = broadcast_period(cfg.comms.rate, cfg.world.dt)
         # With the medium the world judges broadcasts: no radio on board.
@@ -112,6 +124,8 @@ class Onboard:
         self.nbr_sent = 0
         self.heard: dict[int, list[Nbr]] = defaultdict(list)  # by the sender's tick
         self.neighbours: dict[int, Neighbour] = {}
+        self.order: tuple[int, ...] = ()  # the ids of `neighbours`, sorted (kept while no id comes or goes)
+        self.known: tuple[Neighbour, ...] = ()  # their records in that order (kept while none changes)
         # What the goal in force means for this agent, worked out when the goal changes:
         # (goal, its point, leader, mission kind, goal radius, slot).
         self.resolved: tuple = (None, goal_of(None, self.id, self.own_goal), None, "goal", 0.0, None)
@@ -164,7 +178,7 @@ class Onboard:
 
     def control(self, knowledge: Knowledge) -> Command:
         """The program's command for what the agent knows (its memory moves on)."""
-        command, self.memory = self.program.control(self.params, self.body, knowledge, self.memory)
+        command, self.memory = self.law(self.params, self.body, knowledge, self.memory)
         return command
 
     def know(self, sense: Sense) -> Knowledge:
@@ -172,21 +186,24 @@ class Onboard:
         tick = sense.tick
         neighbours, received_at = self.neighbours, self.received_at
         due = sense.nbr if self.radio is None else self.due(sense)
+        changed = came_or_went = False
         if due:
-            records = self.records.at(tick)
+            records = self.records.at(tick) if self.records is not None else None
             for msg in due:
                 sender = msg.id
                 known = neighbours.get(sender)
-                if known is not None and known.tick >= msg.tick:
+                if known is None:
+                    came_or_went = True
+                elif known.tick >= msg.tick:
                     continue  # jitter reordered it behind a newer broadcast from the same sender
-                key = (sender, msg.seq)
-                record = records.get(key)
+                record = records.get((sender, msg.seq)) if records is not None else None
                 if record is None:
-                    record = records[key] = Neighbour(
-                        sender, msg.tick, msg.x, msg.y, msg.vx, msg.vy, msg.heading, msg.role
-                    )
+                    record = Neighbour(sender, msg.tick, msg.x, msg.y, msg.vx, msg.vy, msg.heading, msg.role)
+                    if records is not None:
+                        records[sender, msg.seq] = record
                 neighbours[sender] = record
                 received_at[sender] = tick
+                changed = True
         # Forget a neighbour not heard from for a while, counted from when its last
         # broadcast arrived (not when it was sent: with latency everything is old). None is
         # that old before `sweep_at` (the oldest arrival's tick + the timeout, or less).
@@ -197,16 +214,21 @@ class Onboard:
             stale = tick - timeout
             for i in [i for i, at in received_at.items() if at <= stale]:
                 del neighbours[i], received_at[i]
+                changed = came_or_went = True
             self.sweep_at = min(received_at.values(), default=tick) + timeout
+        if changed:
+            if came_or_went:
+                self.order = tuple(sorted(neighbours))
+            self.known = tuple(map(neighbours.__getitem__, self.order))
         self.last_tick = tick
         if self.upcoming:
             self.activate(tick)
         if self.resolved[0] is not self.goal:
             self.resolve()
         _, goal, leader, mission, goal_radius, slot = self.resolved
-        known_now = tuple(map(neighbours.__getitem__, sorted(neighbours)))
+        known_now = self.known
         points, rays = self.readings(sense)
-        if known_now:
+        if known_now and points:
             points = self.unexplained(points, known_now, tick)
         return Knowledge(  # positionally, in the order of its fields: this runs for every agent every tick
             self.id,
@@ -278,29 +300,26 @@ class Onboard:
         """
         if self.ir_bodies == "obstacle":
             return points
-        return unexplained_points(points, centres_at(neighbours, tick, self.body.dt), self.body.radius)
+        return unexplained_points(points, neighbours, tick, self.body.dt, self.body.radius)
 
     def readings(self, sense: Sense) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float, bool], ...]]:
         """The IR returns as world-frame points, placed with the agent's own odometry, and
         for the IR ring its rays in the world frame: (angle, reach from the centre,
-        returned), a ray that returned nothing reaching the sensor's range. One pass: a
-        returned ray's angle and reach are its point's bearing and distance."""
+        returned), a ray that returned nothing reaching the sensor's range. A returned
+        ray's angle and reach are its point's bearing and distance."""
         radius, x, y, theta = self.body.radius, sense.x, sense.y, sense.theta
         cos, sin, inf = math.cos, math.sin, math.inf
-        ring = self.ir_range is not None
-        free = radius + self.ir_range if self.ir_range is not None else inf
-        points: list[tuple[float, float]] = []
-        rays: list[tuple[float, float, bool]] = []
-        for r, b in zip(sense.ranges, sense.bearings):
-            a = theta + b
-            if r != inf:
-                d = r + radius
-                points.append((x + d * cos(a), y + d * sin(a)))
-                if ring:
-                    rays.append((a, d, True))
-            elif ring:
-                rays.append((a, free, False))
-        return tuple(points), tuple(rays)
+        ranges, bearings = sense.ranges, sense.bearings
+        if self.ir_range is None:
+            hits = [(theta + b, r + radius) for r, b in zip(ranges, bearings) if r != inf]
+            return tuple([(x + d * cos(a), y + d * sin(a)) for a, d in hits]), ()
+        free = radius + self.ir_range
+        if ranges.count(inf) == len(ranges):  # no return (most ticks of most agents): every ray free
+            return (), tuple([(theta + b, free, False) for b in bearings])
+        rays = tuple(
+            [(theta + b, free, False) if r == inf else (theta + b, r + radius, True) for r, b in zip(ranges, bearings)]
+        )
+        return tuple([(x + d * cos(a), y + d * sin(a)) for a, d, hit in rays if hit]), rays
 
     def counters(self) -> dict:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""
