@@ -10,7 +10,6 @@ subscriptions as the agent moves (docs/architecture.md, "Radio").
 from __future__ import annotations
 
 import math
-import queue
 import threading
 import time
 
@@ -128,9 +127,12 @@ class Cells:
 
 
 class AgentProcess:
-    """Goal and control messages wake the node's loop; broadcasts never do, and in lockstep
-    with the medium nor does the sense: the agent answers it on the transport's thread,
-    which then has nothing else to deliver until the next tick (docs/architecture.md, "Tick")."""
+    """Goal and control messages wake the node's loop; senses and broadcasts never do.
+
+    In lockstep with the medium the agent answers its sense on the transport's thread,
+    which then has nothing else to deliver until the next tick. Otherwise a reader thread
+    of its own answers only the newest sense (a realtime agent that fell behind skips the
+    ticks it missed; docs/architecture.md, "Tick"), with no hand-off through the inbox."""
 
     def __init__(self, spec: ProcessSpec):
         self.spec = spec
@@ -155,12 +157,11 @@ class AgentProcess:
     def run(self) -> int:
         node, keys = self.node, self.keys
         if self.cells is None and self.lockstep:  # nothing else arrives per tick: answer from the transport's thread
-            self.bus.subscribe_payloads(keys.sense(self.id), self.on_sense_payload)
+            senses = self.bus.subscribe_payloads(keys.sense(self.id), self.on_sense_payload)
         else:
-            node.listen(keys.sense(self.id), "sense")
+            senses = self.bus.subscribe_newest(keys.sense(self.id), self.on_sense_payload)
         node.listen(keys.goal, "goal")
         node.listen_ctl()
-        node.on("sense", self.on_sense_payload)
         node.on("goal", self.on_goal)
         node.order("stop", self.on_stop)
         if self.brain.radio is not None:  # with the medium the world applies live changes to its radios
@@ -175,6 +176,7 @@ class AgentProcess:
             try:
                 node.serve()
             finally:
+                self.bus.undeclare(senses)  # no tick is answered after the final stats
                 self.publish_stats(final=True)
         return 0
 
@@ -182,8 +184,6 @@ class AgentProcess:
         self.msgs_in += 1
         sense = self.bus.decode(Sense, payload)
         if sense is not None:
-            if not self.lockstep:
-                sense = self.latest_sense(sense)
             self.on_sense(sense)
 
     def on_stop(self, ctl) -> None:
@@ -221,24 +221,6 @@ class AgentProcess:
         if goal is not None:
             with self.lock:
                 self.brain.set_goal(goal)
-
-    def latest_sense(self, sense: Sense) -> Sense:
-        """Realtime: when several ticks queued up, answer only the newest."""
-        pending = []
-        while True:
-            try:
-                pending.append(self.node.inbox.get_nowait())
-            except queue.Empty:
-                break
-        for kind, payload in pending:
-            if kind == "sense":
-                self.msgs_in += 1
-                newer = self.bus.decode(Sense, payload)
-                if newer is not None and newer.tick > sense.tick:
-                    sense = newer
-            else:
-                self.node.dispatch(kind, payload)
-        return sense
 
     def on_sense(self, sense: Sense) -> None:
         if sense.tick <= self.last_tick:

@@ -96,6 +96,30 @@ def _config(
     return config
 
 
+class NewestReader:
+    """The thread behind `Bus.subscribe_newest`; undeclaring closes the ring, which ends it."""
+
+    def __init__(self, sub: zenoh.Subscriber, callback: typing.Callable[[bytes], None]):
+        self._sub = sub
+        self._thread = threading.Thread(target=self._read, args=(sub.handler, callback), name="newest", daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _read(ring, callback: typing.Callable[[bytes], None]) -> None:
+        while True:
+            try:
+                sample = ring.recv()  # waits without the GIL
+            except zenoh.ZError:  # undeclared: the ring is closed
+                return
+            callback(sample.payload.to_bytes())
+
+    def undeclare(self) -> None:
+        """Close the ring and wait for the callback under way, if any, to return."""
+        self._sub.undeclare()
+        if threading.current_thread() is not self._thread:
+            self._thread.join()
+
+
 class Bus:
     """One process's Zenoh session, bound to one run's keys.
 
@@ -127,11 +151,18 @@ class Bus:
     # --- publishing ---------------------------------------------------------------
 
     def publisher(self, key: str) -> zenoh.Publisher:
-        """A cached publisher: blocking congestion control (nothing dropped silently), express."""
+        """A cached publisher: blocking congestion control (nothing dropped silently), express.
+
+        Declared under the lock: an agent puts from its sense reader and its node's thread."""
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK, express=False)
-            self._publishers[key] = pub
+            with self._lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self.session.declare_publisher(
+                        key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
+                    )
+                    self._publishers[key] = pub
         return pub
 
     @staticmethod
@@ -202,6 +233,20 @@ class Bus:
             callback(str(sample.key_expr), sample.payload.to_bytes(), stamp)
 
         return self._declare_subscriber(key, on_sample, direct)
+
+    def subscribe_newest(self, key: str, callback: typing.Callable[[bytes], None]) -> NewestReader:
+        """Call `callback(payload)` on a thread of its own with the newest sample on `key`:
+        the samples that arrive while it runs are kept in zenoh's ring of one
+        (`RingChannel(1)`), so after it returns it gets only the last of them.
+
+        No Python runs on Zenoh's thread: it only stores the sample and wakes the reader.
+        """
+        self._audit("subscribe", key)
+        reader = NewestReader(
+            self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1)), self._guard(callback)
+        )
+        self._declared.append(reader)
+        return reader
 
     def _declare_subscriber(self, key: str, on_sample: typing.Callable[[zenoh.Sample], None], direct: bool):
         self._audit("subscribe", key)
