@@ -1,8 +1,9 @@
 """The only module that touches Zenoh: sessions, keys, publishers, liveliness.
 
 Every process is a client of the router that the supervisor (or `swarmrt router`)
-hosts; endpoints are explicit and default to 127.0.0.1, multicast scouting is off, and
-the lease is short so a hung process is noticed within about two seconds.
+hosts; endpoints are explicit and default to 127.0.0.1, multicast scouting and shared
+memory are off, and the lease is short so a hung process is noticed within about two
+seconds.
 """
 
 from __future__ import annotations
@@ -93,6 +94,11 @@ def _config(
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("transport/link/tx/lease", json.dumps(LEASE_MS))
+    # No shared memory: with it processes run zenoh's watchdog threads, which wake every
+    # 50 ms, and its receive path costs more (off, an agent's CPU per tick at 10 Hz
+    # measured 7-9 % less). A query in a shared buffer is also dropped if its receiver
+    # stalls past the watchdog's period, leaving its `get` to wait out its timeout.
+    config.insert_json5("transport/shared_memory/enabled", "false")
     return config
 
 
