@@ -152,7 +152,10 @@ class AgentProcess:
         self.msgs_in = 0  # senses and goals the transport delivered (broadcasts: Cells.received)
         self.cpu_at_tick0: float | None = None  # CPU time when the first sense came: the ticks' own is what follows
         self.last_tick = -1
-        self.cmd_out = self.bus.publisher(self.keys.cmd(self.id))  # declared before the first tick, not in it
+        # Declared before the first tick, not in it (stats go out at tick 0, in every agent at once).
+        self.cmd_out = self.bus.publisher(self.keys.cmd(self.id))
+        for key in (self.keys.stats("agent", self.id), self.keys.event):
+            self.bus.publisher(key)
 
     def run(self) -> int:
         node, keys = self.node, self.keys
