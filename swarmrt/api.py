@@ -160,9 +160,11 @@ def launch(
     viz: str = "none",
     run_id: str | None = None,
     until_reached: bool = False,
+    workers: int = 1,
 ) -> Run:
     """Run a world to its end, silently, as `swarmrt launch` would: `distributed` (one OS
-    process per agent over Zenoh) or `inprocess` (identical lockstep ground truth).
+    process per agent over Zenoh) or `inprocess` (identical lockstep ground truth; its
+    agents' decisions split among `workers` processes).
 
     Ctrl-C stops the run cleanly (its summary is written) and is raised again here, so a
     study loop stops with it. Call it from the main thread (it handles SIGINT)."""
@@ -181,6 +183,7 @@ def launch(
         record=record,
         viz=viz,
         backend=backend,
+        workers=workers,
         command_line=tuple(sys.argv),
     )
     done = start(resolve_launch(request), backend)

@@ -24,7 +24,7 @@ def test_inprocess_bench_reports_speed_memory_and_where_the_time_goes():
 
 def test_cli_runs_the_inprocess_bench_and_refuses_an_unknown_backend():
     done = subprocess.run(
-        [*SWARMRT, "bench", "--backend", "inprocess", "--agents", "8,20", "--ticks", "5", "--json"],
+        [*SWARMRT, "bench", "--backend", "inprocess", "--agents", "8,20", "--ticks", "5", "--workers", "2", "--json"],
         capture_output=True,
         text=True,
         cwd=ROOT,
@@ -32,7 +32,7 @@ def test_cli_runs_the_inprocess_bench_and_refuses_an_unknown_backend():
     )
     assert done.returncode == 0, done.stderr[-3000:]
     rows = [json.loads(line) for line in done.stdout.strip().splitlines()]
-    assert [r["agents"] for r in rows] == [8, 20] and all(r["ticks"] == 5 for r in rows)
+    assert [r["agents"] for r in rows] == [8, 20] and all(r["ticks"] == 5 and r["workers"] == 2 for r in rows)
     bad = subprocess.run(
         [*SWARMRT, "bench", "--backend", "zenoh"], capture_output=True, text=True, cwd=ROOT, timeout=60
     )

@@ -71,6 +71,12 @@ def launch(
             help="distributed (one OS process per agent over Zenoh) or inprocess (one process, no bus, identical lockstep ground truth)."
         ),
     ] = "distributed",
+    workers: Annotated[
+        int,
+        typer.Option(
+            help="--backend inprocess: processes the agents' decisions are split among (the same ground truth for any number; worth it for hundreds of agents and more)."
+        ),
+    ] = 1,
     restart: Annotated[
         Optional[str],
         typer.Option(
@@ -130,6 +136,7 @@ def launch(
         only=only,
         zenoh_config=zenoh_config,
         secret_file=secret_file,
+        workers=workers,
         command_line=tuple(sys.argv),
     )
     raise typer.Exit(run_launch(request))
@@ -331,6 +338,9 @@ def bench(
             help="distributed (the pipeline, its bare limit, in-process beside) or inprocess (alone, no process per agent)."
         ),
     ] = "distributed",
+    workers: Annotated[
+        int, typer.Option(help="--backend inprocess: processes the agents' decisions are split among.")
+    ] = 1,
     json_output: Annotated[bool, typer.Option("--json", help="Print one JSON line per size.")] = False,
 ) -> None:
     """Measure the full distributed pipeline in lockstep as fast as possible, and the in-process backend."""
@@ -349,6 +359,8 @@ def bench(
         raise UserError(f"--agents {agents!r} / --ticks {ticks} / --density {density}: must be positive")
     if backend not in ("distributed", "inprocess"):
         raise UserError(f"--backend {backend!r}: expected distributed or inprocess")
+    if workers < 1 or (workers > 1 and backend != "inprocess"):
+        raise UserError(f"--workers {workers}: must be >= 1, and more than 1 only with --backend inprocess")
     # The largest size must fit the world's spawn; with --density the arena grows to hold each.
     cfg = load_world(world, agents=None if density is not None else max(sizes))
     console = Console(stderr=True)
@@ -358,7 +370,7 @@ def bench(
             with console.status(f"bench: {n} agents, {ticks} ticks"):
                 try:
                     if backend == "inprocess":
-                        row = bench_inprocess_size(cfg, n, ticks, density)
+                        row = bench_inprocess_size(cfg, n, ticks, density, workers)
                     else:
                         row = bench_size(cfg, n, ticks, density, Path(tmp))
                 except RuntimeError as exc:

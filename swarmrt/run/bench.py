@@ -127,8 +127,8 @@ def sized(cfg: WorldConfig, agents: int, ticks: int, density: float | None) -> W
     return at_density(cfg, density) if density else cfg
 
 
-def _inprocess_child(cfg: WorldConfig, conn) -> None:
-    run = InprocessRun(cfg)
+def _inprocess_child(cfg: WorldConfig, workers: int, conn) -> None:
+    run = InprocessRun(cfg, workers)
     start = time.perf_counter()
     run.run()
     wall = time.perf_counter() - start
@@ -137,12 +137,14 @@ def _inprocess_child(cfg: WorldConfig, conn) -> None:
     conn.close()
 
 
-def bench_inprocess_size(cfg: WorldConfig, agents: int, ticks: int, density: float | None) -> dict:
-    """One size on the in-process backend alone, in a child process of its own."""
+def bench_inprocess_size(cfg: WorldConfig, agents: int, ticks: int, density: float | None, workers: int = 1) -> dict:
+    """One size on the in-process backend alone, in a child process of its own (with
+    `workers`, its agents' decisions split among that many processes: the peak memory is
+    the run's process's)."""
     cfg = sized(cfg, agents, ticks, density)
     ctx = multiprocessing.get_context("fork")
     ours, theirs = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_inprocess_child, args=(cfg, theirs), daemon=True)
+    child = ctx.Process(target=_inprocess_child, args=(cfg, workers, theirs))  # not a daemon: it may start workers
     child.start()
     theirs.close()
     try:
@@ -161,6 +163,7 @@ def bench_inprocess_size(cfg: WorldConfig, agents: int, ticks: int, density: flo
         "peak_rss_mb": round(peak_mb, 1),
         **{f"{part}_share": round(seconds / total, 3) for part, seconds in spent.items()},
         "density": density,
+        "workers": workers,
     }
 
 

@@ -23,6 +23,7 @@ from swarmrt.core.onboard import Onboard, Records
 from swarmrt.core.schema import WorldConfig
 from swarmrt.core.summary import RunSummary, compose_summary
 from swarmrt.core.world_model import WorldModel
+from swarmrt.run.agent_pool import AgentPool
 from swarmrt.run.rundir import RunDir
 from swarmrt.tools.log_writer import LogWriter
 
@@ -42,14 +43,18 @@ class InprocessRun:
     one tick's two halves, for a caller that decides some agents' commands itself (the
     RL environment, swarmrt.env). `on_truth` and `on_event` see everything as it goes."""
 
-    def __init__(self, cfg: WorldConfig):
+    def __init__(self, cfg: WorldConfig, workers: int = 1):
         self.cfg = cfg
         self.world = WorldModel(cfg)
         self.mission = Mission(cfg)  # what the leader process runs
         self.goal = self.mission.goal
-        records = Records()  # every broadcast made into one neighbour record for all its receivers
-        self.brains = [Onboard(cfg, i, records) for i in range(cfg.agents.count)]
         self.medium = Medium(cfg) if cfg.comms.transport == "medium" else None
+        # With workers the brains live in an AgentPool and only `run()` drives the ticks
+        # (`sense()` and `command()` hand out every agent's knowledge, which stays there).
+        self.pool = AgentPool(cfg, self.goal, workers) if workers > 1 else None
+        self.counted: dict[int, dict] = {}  # the pool's agents' final counters, once it is done
+        records = Records()  # every broadcast made into one neighbour record for all its receivers
+        self.brains = [] if self.pool is not None else [Onboard(cfg, i, records) for i in range(cfg.agents.count)]
         for brain in self.brains:
             brain.set_goal(self.goal)
         self.on_truth: typing.Callable[[Truth], None] = lambda t: None
@@ -71,14 +76,84 @@ class InprocessRun:
         stop: typing.Callable[[], bool] = lambda: False,
     ) -> None:
         self.on_truth, self.on_event = on_truth, on_event
-        while not self.finished and not stop():
-            self.sense()
-            self.command()
+        try:
+            while not self.finished and not stop():
+                if self.pool is None:
+                    self.sense()
+                    self.command()
+                else:
+                    self.pooled_tick(self.pool)
+        except BaseException:
+            if self.pool is not None:
+                self.pool.close()
+            raise
+        if self.pool is not None:  # its workers hand in their counters and leave
+            self.counted = self.pool.counters()
         on_truth(self.world.truth())
+
+    def pooled_tick(self, pool: AgentPool) -> None:
+        """One tick with the brains in a pool: the same steps as `sense()` and `command()`,
+        the decisions made by the pool's processes together."""
+        world, spent = self.world, self.spent
+        self.on_truth(world.truth())
+        t0 = time.perf_counter()
+        senses = world.senses()
+        t1 = time.perf_counter()
+        if self.medium is not None:
+            self.medium.open_tick(world.tick, world.in_range)
+            self.medium.deliver(senses)
+        t2 = time.perf_counter()
+        decisions = pool.decide(senses, None if self.medium is not None else self.previous)
+        for sense, (cmd, note) in zip(senses, decisions):
+            self.report(sense, note)
+            world.command(cmd)
+        self.sent = [cmd.nbr for cmd, _ in decisions if cmd.nbr is not None]
+        t4 = time.perf_counter()
+        self.carry_and_step(spent)
+        spent.world += t1 - t0
+        spent.radio += t2 - t1
+        spent.agents += t4 - t2
+
+    def report(self, sense: Sense, note: str | None) -> None:
+        """An agent's event, and what the leader makes of it (a new goal, for every brain)."""
+        if not note:
+            return
+        event = Event(sense.tick, sense.t, note, f"agent/{sense.id}", "info", {"id": sense.id})
+        self.on_event(event)
+        goal = self.mission.report(event)
+        if goal is not None:
+            self.goal = goal
+            if self.pool is not None:
+                self.pool.announce(goal)
+            for b in self.brains:
+                b.set_goal(goal)
+            self.on_event(self.mission.announcement(sense.tick, sense.t))
+
+    def carry_and_step(self, spent: Spent) -> None:
+        """The tick's end: the broadcasts into the medium, the world's step."""
+        world = self.world
+        t0 = time.perf_counter()
+        if self.medium is not None:
+            for msg in self.sent:
+                self.medium.carry(msg, msg.id, world.tick)
+        t1 = time.perf_counter()
+        for event in world.step():
+            self.on_event(event)
+        spent.radio += t1 - t0
+        spent.world += time.perf_counter() - t1
+        self.previous = self.sent
+
+    def agent_counters(self) -> list[tuple[int, dict]]:
+        """Every agent's final counters (what it sent; its radio's with the direct transport)."""
+        if self.pool is not None:
+            return list(self.counted.items())
+        return [(b.id, b.counters()) for b in self.brains]
 
     def sense(self) -> list[Knowledge]:
         """The first half of a tick: truth out, senses in, the broadcasts heard and sent;
         what every agent knows now (in id order)."""
+        if self.pool is not None:
+            raise RuntimeError("sense() and command() hand out every agent's knowledge: they need workers = 1")
         world, brains, medium, spent = self.world, self.brains, self.medium, self.spent
         self.on_truth(world.truth())
         t0 = time.perf_counter()
@@ -111,27 +186,10 @@ class InprocessRun:
             brain = brains[sense.id]
             command = given[sense.id] if given is not None and sense.id in given else brain.control(knowledge)
             cmd, note = brain.act(knowledge, command)
-            if note:
-                event = Event(sense.tick, sense.t, note, f"agent/{sense.id}", "info", {"id": sense.id})
-                self.on_event(event)
-                goal = self.mission.report(event)
-                if goal is not None:
-                    self.goal = goal
-                    for b in brains:
-                        b.set_goal(goal)
-                    self.on_event(self.mission.announcement(sense.tick, sense.t))
+            self.report(sense, note)
             world.command(cmd)
-        t1 = time.perf_counter()
-        if self.medium is not None:
-            for msg in self.sent:
-                self.medium.carry(msg, msg.id, world.tick)
-        t2 = time.perf_counter()
-        for event in world.step():
-            self.on_event(event)
-        spent.agents += t1 - t0
-        spent.radio += t2 - t1
-        spent.world += time.perf_counter() - t2
-        self.previous = self.sent
+        spent.agents += time.perf_counter() - t0
+        self.carry_and_step(spent)
 
 
 def launch_inprocess(
@@ -142,6 +200,7 @@ def launch_inprocess(
     until_reached: bool,
     command_line: list[str],
     stop: typing.Callable[[], bool],
+    workers: int = 1,
 ) -> RunSummary:
     """`swarmrt launch --backend inprocess`: one process, no bus; the same run directory,
     summary and (for truth, goal, world/info, events and final counters) the same log.
@@ -151,7 +210,7 @@ def launch_inprocess(
     run_dir = out / run_id
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "world.toml").write_text(cfg.text)
-    run = InprocessRun(cfg)
+    run = InprocessRun(cfg, workers)
     info = run.world.info()
     analysis = RunAnalysis(info)
     analysis.set_goal(run.goal)
@@ -195,7 +254,7 @@ def launch_inprocess(
     start = time.perf_counter()
     run.run(on_truth, on_event, done)
     wall = time.perf_counter() - start
-    final = [Stats("agent", b.id, run.world.tick, True, b.counters()) for b in run.brains]
+    final = [Stats("agent", i, run.world.tick, True, counters) for i, counters in run.agent_counters()]
     medium = run.medium.counters() if run.medium is not None else {}
     final.append(Stats("world", 0, run.world.tick, True, {"late_ticks": 0, "rejected": 0, **medium}))
     for stats in final:

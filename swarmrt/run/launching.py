@@ -62,6 +62,7 @@ class LaunchRequest:
     only: str | None = None  # comma-separated roles run on this host
     zenoh_config: Path | None = None
     secret_file: Path | None = None  # created (mode 0600) if missing
+    workers: int = 1  # in-process backend: processes that make the agents' decisions
     command_line: tuple[str, ...] = ()
 
 
@@ -105,6 +106,12 @@ def resolve_launch(req: LaunchRequest) -> LaunchOptions:
         raise LaunchError(f"--backend {req.backend!r}: must be {' or '.join(map(repr, BACKENDS))}")
     if req.backend == "inprocess" and world.clock != "lockstep":
         raise LaunchError(f"--backend inprocess --clock {world.clock}: the in-process backend runs lockstep only")
+    if req.workers < 1:
+        raise LaunchError(f"--workers {req.workers}: must be >= 1")
+    if req.workers > 1 and req.backend != "inprocess":
+        raise LaunchError(
+            f"--workers {req.workers}: only the in-process backend splits its agents among processes (the distributed one runs one per agent)"
+        )
     restart = req.restart or s.restart
     if restart not in RESTART_POLICIES:
         raise LaunchError(f"--restart {restart!r}: must be one of {', '.join(RESTART_POLICIES)}")
@@ -129,6 +136,7 @@ def resolve_launch(req: LaunchRequest) -> LaunchOptions:
         only=_roles(req.only),
         zenoh_config=str(req.zenoh_config) if req.zenoh_config is not None else None,
         secret=_secret(req.secret_file, create=True) if req.secret_file is not None else None,
+        workers=req.workers,
     )
 
 
@@ -256,6 +264,7 @@ def _run_inprocess(opts: LaunchOptions, report: bool) -> Launched:
             opts.until_reached,
             opts.command_line,
             lambda: bool(interrupted),
+            opts.workers,
         )
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -32,3 +32,4 @@ class LaunchOptions:
     only: frozenset[str] | None = None  # the roles this host runs (ROLES); None: all of them
     zenoh_config: str | None = None  # a Zenoh configuration file for every session of the run
     secret: str | None = None  # the run's ctl secret (default: a fresh random one)
+    workers: int = 1  # in-process backend: processes the agents' decisions are split among (run/agent_pool.py)
