@@ -12,6 +12,7 @@ process decides a slice of its own meanwhile.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import pickle
 import signal
@@ -71,6 +72,8 @@ def serve(conn: Connection, cfg: WorldConfig, ids: list[int], goal: bytes) -> No
     reaches the whole process group, is the run's process's to handle."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     brains = Brains(cfg, ids, decode(Goal, goal))
+    gc.collect()
+    gc.freeze()  # as the run's process does (InprocessRun.run): nothing here dies before the worker
     try:
         while request := conn.recv_bytes():
             goals, senses, previous = pickle.loads(request)

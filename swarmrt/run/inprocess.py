@@ -9,6 +9,7 @@ world process does.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import time
 import typing
@@ -76,6 +77,11 @@ class InprocessRun:
         stop: typing.Callable[[], bool] = lambda: False,
     ) -> None:
         self.on_truth, self.on_event = on_truth, on_event
+        # Everything there is now (the world, the brains, the caller's) lives through the
+        # run: frozen, the collector's full passes, which the records every tick keeps
+        # alive bring on, need not walk it (a fifth of the run's CPU at 1,000 agents).
+        gc.collect()
+        gc.freeze()
         try:
             while not self.finished and not stop():
                 if self.pool is None:
@@ -87,6 +93,8 @@ class InprocessRun:
             if self.pool is not None:
                 self.pool.close()
             raise
+        finally:
+            gc.unfreeze()
         if self.pool is not None:  # its workers hand in their counters and leave
             self.counted = self.pool.counters()
         on_truth(self.world.truth())
