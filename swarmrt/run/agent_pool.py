@@ -129,8 +129,8 @@ class AgentPool:
             parts[self.slice_of[sense.id]].append(sense)
         wire_goals = [encode(g) for g in goals]
         wire_previous = None if previous is None else [encode(m) for m in previous]
-        for conn, part in zip(self.conns, parts[1:]):
-            conn.send_bytes(pickle.dumps((wire_goals, [encode(s) for s in part], wire_previous)))
+        for conn, proc, part in zip(self.conns, self.procs, parts[1:]):
+            self.send(conn, proc, pickle.dumps((wire_goals, [encode(s) for s in part], wire_previous)))
         decided = {s.id: d for s, d in zip(parts[0], self.here.decide(goals, parts[0], previous))}
         for conn, proc, part in zip(self.conns, self.procs, parts[1:]):
             answers = pickle.loads(self.receive(conn, proc))
@@ -141,18 +141,29 @@ class AgentPool:
         """Every agent's counters, by id; the workers hand theirs in and leave."""
         out = self.here.counters()
         for conn, proc in zip(self.conns, self.procs):
-            conn.send_bytes(b"")
+            self.send(conn, proc, b"")
             out.update(pickle.loads(self.receive(conn, proc)))
         self.close()
         return dict(sorted(out.items()))
+
+    @staticmethod
+    def send(conn: Connection, proc: BaseProcess, data: bytes) -> None:
+        try:
+            conn.send_bytes(data)
+        except OSError:  # the pipe broke: the worker is gone
+            raise AgentPool.ended(proc) from None
 
     @staticmethod
     def receive(conn: Connection, proc: BaseProcess) -> bytes:
         try:
             return conn.recv_bytes()
         except (EOFError, OSError):
-            proc.join(WORKER_GRACE)
-            raise RuntimeError(f"the agents' worker {proc.name} ended (exit code {proc.exitcode})") from None
+            raise AgentPool.ended(proc) from None
+
+    @staticmethod
+    def ended(proc: BaseProcess) -> RuntimeError:
+        proc.join(WORKER_GRACE)
+        return RuntimeError(f"the agents' worker {proc.name} ended (exit code {proc.exitcode})")
 
     def close(self) -> None:
         for conn in self.conns:
