@@ -42,13 +42,20 @@ def walk(info: WorldInfo, seed: int, ticks: int, scale: float, jump: float) -> l
     return out
 
 
-def fed(info: WorldInfo, walk_pos: list[np.ndarray]) -> RunAnalysis:
+def fed(info: WorldInfo, walk_pos: list[np.ndarray], batch: int | None = None) -> RunAnalysis:
+    """`batch`: how much pending work evaluates the minima (None: the default)."""
     analysis = RunAnalysis(info)
-    n = info.agents
+    if batch is not None:
+        analysis.obstacle_minimum.BATCH = analysis.separation_minimum.BATCH = batch
     for k, pos in enumerate(walk_pos):
-        x, y = pos.T.tolist()
-        analysis.add_truth(Truth(k, k * info.dt, list(range(n)), x, y, [0.0] * n, [0.0] * n, [0.0] * n, [], []))
+        analysis.add_truth(truth_at(k, info.dt, pos))
     return analysis
+
+
+def truth_at(k: int, dt: float, pos: np.ndarray) -> Truth:
+    n = len(pos)
+    x, y = pos.T.tolist()
+    return Truth(k, k * dt, list(range(n)), x, y, [0.0] * n, [0.0] * n, [0.0] * n, [], [])
 
 
 def straightforward(info: WorldInfo, walk_pos: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, float]:
@@ -69,8 +76,8 @@ def straightforward(info: WorldInfo, walk_pos: list[np.ndarray]) -> tuple[np.nda
     return distance_min, clearance_min, separation
 
 
-def assert_same(info: WorldInfo, walk_pos: list[np.ndarray]) -> None:
-    analysis = fed(info, walk_pos)
+def assert_same(info: WorldInfo, walk_pos: list[np.ndarray], batch: int | None = None) -> None:
+    analysis = fed(info, walk_pos, batch)
     distance_min, clearance_min, separation = straightforward(info, walk_pos)
     assert np.array_equal(analysis.min_obstacle_distance, distance_min)
     assert np.array_equal(analysis.min_clearance, clearance_min)
@@ -85,13 +92,27 @@ def assert_same(info: WorldInfo, walk_pos: list[np.ndarray]) -> None:
     ticks=st.integers(1, 60),
     scale=st.sampled_from([0.0, 0.01, 0.05, 0.3, 2.0]),
     jump=st.sampled_from([0.0, 0.02]),
+    batch=st.sampled_from([None, 1, 7, 40]),
 )
-def test_running_minima_equal_every_agent_every_tick(world, n, seed, ticks, scale, jump):
+def test_running_minima_equal_every_agent_every_tick(world, n, seed, ticks, scale, jump, batch):
     info = world_info(world, n)
-    assert_same(info, walk(info, seed, ticks, scale, jump))
+    assert_same(info, walk(info, seed, ticks, scale, jump), batch)
 
 
 def test_a_crowded_walk_equals_every_agent_every_tick():
     """Many agents, many ticks, small steps: most are skipped, none wrongly."""
     info = world_info("corridor.toml", 50)
     assert_same(info, walk(info, 7, 400, 0.02, 0.001))
+
+
+def test_minima_read_while_running_equal_every_agent_every_tick():
+    """Reading a minimum evaluates what is pending; later ticks go on from there."""
+    info = world_info("slalom.toml", 6)
+    walk_pos = walk(info, 3, 90, 0.05, 0.02)
+    analysis = RunAnalysis(info)
+    for k, pos in enumerate(walk_pos):
+        analysis.add_truth(truth_at(k, info.dt, pos))
+        if k % 7 == 0:
+            distance_min, _, separation = straightforward(info, walk_pos[: k + 1])
+            assert np.array_equal(analysis.min_obstacle_distance, distance_min)
+            assert analysis.min_separation == separation

@@ -45,74 +45,141 @@ def largest_group(pos: np.ndarray, reach: float) -> int:
     return best
 
 
-class ObstacleMinimum:
-    """Each agent's running minimum distance to the obstacles, evaluating `surface_distance`
-    only for the agents that could lower it this tick.
+class _RunningMinimum:
+    """A running minimum over the agents' distances, evaluating only the agents that could
+    lower it, and those in batches: one numpy call over many ticks' due agents costs little
+    more than one tick's, and a point's distance does not depend on its batch.
+
+    Each agent keeps a lower bound on its distance: `base` (its value at its last evaluated
+    tick) less `slack` (how much it can have shrunk since, see the subclasses). An agent
+    whose bound lies above the running minimum cannot lower it this tick. Bounds and minima
+    of the pending evaluations are not known yet: the last known ones are, and they are
+    conservative (a bound is lower, a minimum higher), so no agent is wrongly skipped and
+    the minima come out as if every agent were evaluated every tick.
+    """
+
+    BATCH = 512  # the pending cost (points, or pairs / 8) that evaluates them
+
+    def __init__(self, n: int):
+        self.base = np.full(n, -np.inf)
+        self.slack = np.zeros(n)
+        self._agents: list[np.ndarray] = []  # pending: the due agents of each tick
+        self._slack: list[np.ndarray] = []  # their slack then
+        self._cost = 0
+
+    def _due(self, floor: np.ndarray | float) -> np.ndarray:
+        """The agents whose bound does not lie above `floor`, kept as pending."""
+        due = np.flatnonzero(~(self.base - self.slack - BOUND_MARGIN > floor))
+        if len(due):
+            self._agents.append(due)
+            self._slack.append(self.slack[due])
+        return due
+
+    def _pending(self, cost: int) -> None:
+        self._cost += cost
+        if self._cost >= self.BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Evaluate the pending agents: the minimum lowered, their bounds renewed."""
+        if not self._agents:
+            return
+        agents = np.concatenate(self._agents)
+        values = self._evaluate(agents)
+        last = len(agents) - 1 - np.unique(agents[::-1], return_index=True)[1]  # each agent's latest
+        latest = agents[last]
+        self.base[latest] = values[last]
+        self.slack[latest] -= np.concatenate(self._slack)[last]  # the slack gathered since then
+        self._agents, self._slack, self._cost = [], [], 0
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        """Each pending agent's distance (in the order kept), its minimum folded in."""
+        raise NotImplementedError
+
+
+class ObstacleMinimum(_RunningMinimum):
+    """Each agent's running minimum distance to the obstacles.
 
     The signed distance to the obstacles is 1-Lipschitz: it changes by at most how far the
-    agent moved. So the last exact distance minus the path since bounds it from below, and an
-    agent whose bound lies above its running minimum cannot lower it; the minima come out as
-    if every agent were evaluated every tick.
+    agent moved, so the slack is the agent's path.
     """
 
     def __init__(self, obstacles: Obstacles, n: int):
+        super().__init__(n)
         self.obstacles = obstacles
-        self.distance = np.full(n, np.inf)  # running minimum distance
-        self.exact = np.full(n, -np.inf)  # the last evaluated distance
-        self.moved = np.zeros(n)  # path since then
+        self._minimum = np.full(n, np.inf)
+        self._points: list[np.ndarray] = []
+
+    @property
+    def distance(self) -> np.ndarray:
+        """The running minimum distance of each agent."""
+        self.flush()
+        return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
         if step is not None:
-            self.moved += step
-        due = np.flatnonzero(~(self.exact - self.moved - BOUND_MARGIN > self.distance))
-        if not len(due):
-            return
-        distance, _ = self.obstacles.surface_distance(pos[due])
-        self.exact[due] = distance
-        self.moved[due] = 0.0
-        self.distance[due] = np.minimum(self.distance[due], distance)
+            self.slack += step
+        due = self._due(self._minimum)
+        if len(due):
+            self._points.append(pos[due])
+            self._pending(len(due))
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        distance, _ = self.obstacles.surface_distance(np.concatenate(self._points))
+        self._points = []
+        np.minimum.at(self._minimum, agents, distance)
+        return distance
 
 
 def square_distances(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """Squared distances (len(rows), N) from the agents `rows` to every agent (inf to itself)."""
-    diff = pos[rows][:, None, :] - pos[None, :, :]
+    """Squared distances (len(rows), N) from the agents `rows` to every agent (inf to itself),
+    `pos` (len(rows), N, 2) the positions of each row's tick."""
+    each = np.arange(len(rows))
+    diff = pos[each, rows][:, None, :] - pos
     d2 = np.einsum("ijk,ijk->ij", diff, diff)
-    d2[np.arange(len(rows)), rows] = np.inf
+    d2[each, rows] = np.inf
     return d2
 
 
-class SeparationMinimum:
+class SeparationMinimum(_RunningMinimum):
     """The running minimum distance between two agents, computing only the rows of agents that
-    could be in a pair closer than it this tick.
+    could be in a pair closer than it.
 
     A pair's distance shrinks by at most the sum of both agents' moves, so an agent's nearest
-    neighbour at its last evaluation, less its own path since and the largest path any agent
-    took since (summed tick by tick), bounds its distance to every other agent from below. A
-    pair below the running minimum has both agents' bounds below it, so the rows of the agents
-    whose bound is not above it hold that pair: the minimum is the all-pairs one, bit for bit.
+    neighbour at its last evaluation, less its own path since and the largest step any agent
+    took at each tick since (the slack), bounds its distance to every other agent from below.
+    A pair below the running minimum has both agents' bounds below it, so the rows of the
+    agents whose bound is not above it hold that pair: the minimum is the all-pairs one, bit
+    for bit.
     """
 
     def __init__(self, n: int):
-        self.minimum = math.inf
-        self.nearest = np.full(n, -np.inf)  # nearest-neighbour distance at the last evaluation
-        self.moved = np.zeros(n)  # own path since then
-        self.others = np.zeros(n)  # the sum over ticks since then of the largest step of any agent
+        super().__init__(n)
+        self._minimum = math.inf
+        self._ticks: list[np.ndarray] = []  # pending: the positions (N, 2) of each tick
+
+    @property
+    def minimum(self) -> float:
+        self.flush()
+        return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
         n = len(pos)
         if n < 2:
             return
         if step is not None:
-            self.moved += step
-            self.others += step.max()
-        due = np.flatnonzero(~(self.nearest - self.moved - self.others - BOUND_MARGIN > self.minimum))
-        if not len(due):
-            return
-        d2 = square_distances(due, pos)
-        self.minimum = min(self.minimum, float(np.sqrt(d2.min())))
-        self.nearest[due] = np.sqrt(d2.min(axis=1))
-        self.moved[due] = 0.0
-        self.others[due] = 0.0
+            self.slack += step + step.max()
+        due = self._due(self._minimum)
+        if len(due):
+            self._ticks.append(pos)
+            self._pending(len(due) * n // 8)
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        rows = np.repeat(np.stack(self._ticks), [len(due) for due in self._agents], axis=0)
+        d2 = square_distances(agents, rows)
+        self._ticks = []
+        self._minimum = min(self._minimum, float(np.sqrt(d2.min())))
+        return np.sqrt(d2.min(axis=1))
 
 
 class BehaviourFigures(TypedDict):
