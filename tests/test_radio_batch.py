@@ -198,3 +198,29 @@ def test_the_medium_delivers_what_every_receivers_scalar_radio_delivers(comms, c
                         medium.carry(msg, i, tick)
     assert fast.counters() == slow.counters()
     assert fast.radios.ge == {r * n + s: memo for r, radio in enumerate(slow.scalar) for s, memo in radio._ge.items()}
+
+
+def test_a_long_queue_with_silent_receivers_delivers_what_the_scalar_radios_deliver():
+    """More held chunks than MEMORY (a delay of ~100 ticks) and receivers that stop stepping
+    for a while, their due messages waiting: the order, the senses and the counters equal."""
+    n = 4
+    cfg = load_world(CORRIDOR, agents=n)
+    cfg = dataclasses.replace(cfg, comms=CommsSection(latency=100 * cfg.world.dt, jitter=8 * cfg.world.dt, loss=0.2))
+    fast, slow = Medium(cfg), ScalarMedium(cfg)
+    within = ~np.eye(n, dtype=bool)
+    for tick in range(260):
+        for medium in (fast, slow):
+            medium.open_tick(tick, links(within))
+        alive = [i for i in range(n) if not (i == 1 and 90 <= tick < 150) and not (i == 2 and tick % 7 == 3)]
+        senses = [Sense(tick, tick * 0.05, i, 0.0, 0.0, 0, 0, 0, [], [], []) for i in alive]
+        for sense in senses:
+            sense.in_range = np.flatnonzero(within[sense.id]).tolist()
+        twins = [dataclasses.replace(sense) for sense in senses]
+        fast.deliver(senses)
+        slow.deliver(twins)
+        assert [s.nbr for s in senses] == [s.nbr for s in twins]
+        for i in alive:
+            for medium in (fast, slow):
+                medium.carry(Nbr(i, tick + 1, tick, 0.0, 0.0, 0.0, 0.0, 0.0, "follower"), i, tick)
+    assert fast.counters() == slow.counters()
+    assert fast.counters()["nbr_delivered"] > 0 and fast.counters()["nbr_in_flight"] > 0

@@ -42,25 +42,51 @@ CAUSE_NAMES = (None, "bandwidth", "loss")
 NO_MEMO = np.iinfo(np.int64).min  # a Gilbert-Elliott memo that never applies
 
 
+_GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operands than numpy scalars
+    np.array(k, dtype=np.uint64) for k in (0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB, 30, 27, 31, 11)
+)
+
+
 def _mix_many(x: np.ndarray) -> np.ndarray:
     """`channel._mix` on a uint64 array (wrapping arithmetic)."""
-    x = x + np.uint64(0x9E3779B97F4A7C15)
-    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return x ^ (x >> np.uint64(31))
+    x = x + _GOLDEN
+    x ^= x >> _S30
+    x *= _MUL1
+    x ^= x >> _S27
+    x *= _MUL2
+    x ^= x >> _S31
+    return x
 
 
-def link_hashes(seed: int, senders: np.ndarray, receivers: np.ndarray, seqs: np.ndarray, stream: int) -> np.ndarray:
-    """`channel.link_hash` of every pair, as uint64."""
-    h = np.full(len(senders), _mix(seed & _M64), dtype=np.uint64)
-    for part in (senders, receivers, seqs):
-        h = _mix_many(h ^ np.asarray(part, dtype=np.int64).astype(np.uint64))
+def _u64(values) -> np.ndarray:
+    return np.asarray(values, dtype=np.int64).astype(np.uint64)
+
+
+def sender_keys(seed: int, senders) -> np.ndarray:
+    """`channel.link_hash`'s state after the seed and the sender, the same for all its links."""
+    return _mix_many(np.uint64(_mix(seed & _M64)) ^ _u64(senders))
+
+
+def keyed_hashes(keys: np.ndarray, receivers, seqs, stream: int) -> np.ndarray:
+    """`channel.link_hash` of every pair, from its sender's key (`sender_keys`), as uint64."""
+    h = _mix_many(keys ^ _u64(receivers))
+    h = _mix_many(h ^ _u64(seqs))
     return _mix_many(h ^ np.uint64(stream))
 
 
-def link_uniforms(seed: int, senders: np.ndarray, receivers: np.ndarray, seqs: np.ndarray, stream: int) -> np.ndarray:
-    """`channel.link_uniform` of every pair, as float64 (53-bit integers convert exactly)."""
-    return (link_hashes(seed, senders, receivers, seqs, stream) >> np.uint64(11)).astype(np.float64) * _UNIT
+def uniforms(hashes: np.ndarray) -> np.ndarray:
+    """`channel.link_uniform` of the hashes, as float64 (53-bit integers convert exactly)."""
+    return (hashes >> _S11).astype(np.float64) * _UNIT
+
+
+def link_hashes(seed: int, senders, receivers, seqs, stream: int) -> np.ndarray:
+    """`channel.link_hash` of every pair, as uint64."""
+    return keyed_hashes(sender_keys(seed, senders), receivers, seqs, stream)
+
+
+def link_uniforms(seed: int, senders, receivers, seqs, stream: int) -> np.ndarray:
+    """`channel.link_uniform` of every pair, as float64."""
+    return uniforms(link_hashes(seed, senders, receivers, seqs, stream))
 
 
 @dataclass
@@ -75,6 +101,7 @@ class Pairs:
     distances: list[float] | None = None  # needed by the distance loss model
     memo_at: np.ndarray | None = None  # int64 Gilbert-Elliott memo per pair (NO_MEMO: none)
     memo_bad: np.ndarray | None = None  # bool
+    keys: np.ndarray | None = None  # the senders' `sender_keys` (else made from the seed)
 
 
 @dataclass
@@ -88,53 +115,62 @@ class Verdicts:
 def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: Pairs) -> Verdicts:
     """`Radio.judge` of every pair, for receivers sharing `comms` (Gilbert-Elliott from the given memo)."""
     n = len(pairs.senders)
+    keys = pairs.keys if pairs.keys is not None else sender_keys(seed, pairs.senders)
     causes = np.zeros(n, dtype=np.int8)
-    if np.isfinite(comms.bandwidth):  # `bandwidth_admits`, step for step
+    verdicts = Verdicts(causes, np.full(n, -1, dtype=np.int64))
+    live: np.ndarray | None = None  # the pairs not dropped yet, if not all
+    if math.isfinite(comms.bandwidth):  # `bandwidth_admits`, step for step
         assert pairs.sizes is not None
         rho = (comms.bandwidth * (period * dt)) / np.maximum(pairs.sizes, 1).astype(np.float64)
         q = pairs.seqs
         refused = (rho < 1.0) & ~(np.floor(q * rho) > np.floor((q - 1) * rho))
-        causes[refused] = BANDWIDTH
-    verdicts = Verdicts(causes, np.full(n, -1, dtype=np.int64))
-    live = causes == DELIVERED
+        if refused.any():
+            causes[refused] = BANDWIDTH
+            live = np.flatnonzero(~refused)
+    pick = (lambda a: a) if live is None else (lambda a: a[live])  # noqa: E731
+    k, r, q = pick(keys), pick(pairs.receivers), pick(pairs.seqs)
     if comms.loss > 0.0:
-        idx = np.flatnonzero(live)
-        s, r, q = pairs.senders[idx], pairs.receivers[idx], pairs.seqs[idx]
         if comms.loss_model == "gilbert_elliott":
-            bad = _ge_bad(comms, seed, s, r, q, pairs.memo_at[idx], pairs.memo_bad[idx])  # type: ignore[index]
-            verdicts.ge_judged, verdicts.ge_bad = live.copy(), np.zeros(n, dtype=bool)
-            verdicts.ge_bad[idx] = bad
+            bad = _ge_bad(comms, k, r, q, pick(pairs.memo_at), pick(pairs.memo_bad))
+            verdicts.ge_judged, verdicts.ge_bad = causes == DELIVERED, np.zeros(n, dtype=bool)
+            verdicts.ge_bad[slice(None) if live is None else live] = bad
             lost = bad
         else:
+            p: np.ndarray | float = comms.loss
             if comms.loss_model == "distance":
                 assert pairs.distances is not None
-                p = np.array([distance_loss(comms.loss, pairs.distances[i], comms.range) for i in idx.tolist()])
-            else:
-                p = np.full(len(idx), comms.loss)
-            lost = link_uniforms(seed, s, r, q, _LOSS) < p
-        causes[idx[lost]] = LOSS
-        live = causes == DELIVERED
+                at = range(n) if live is None else live.tolist()
+                p = np.array([distance_loss(comms.loss, pairs.distances[i], comms.range) for i in at])
+            lost = uniforms(keyed_hashes(k, r, q, _LOSS)) < p
+        if lost.any():
+            causes[np.flatnonzero(lost) if live is None else live[lost]] = LOSS
+            live = np.flatnonzero(causes == DELIVERED)
+            k, r, q = keys[live], pairs.receivers[live], pairs.seqs[live]
     lo, hi = delay_window(comms.latency, comms.jitter, dt)
-    idx = np.flatnonzero(live)
-    delay = np.full(len(idx), lo, dtype=np.int64)
+    due = (pairs.ticks if live is None else pairs.ticks[live]) + lo
     if hi != lo:
-        u = link_uniforms(seed, pairs.senders[idx], pairs.receivers[idx], pairs.seqs[idx], _DELAY)
-        delay += (u * (hi - lo + 1)).astype(np.int64)
-    verdicts.dues[idx] = pairs.ticks[idx] + delay
+        due += (uniforms(keyed_hashes(k, r, q, _DELAY)) * (hi - lo + 1)).astype(np.int64)
+    if live is None:
+        verdicts.dues = due
+    else:
+        verdicts.dues[live] = due
     return verdicts
 
 
-def _ge_bad(comms, seed, s, r, q, memo_at, memo_bad) -> np.ndarray:
+def _ge_bad(comms, keys, r, q, memo_at, memo_bad) -> np.ndarray:
     """`Radio._ge_bad` of every pair: the walk from the memo or the block start, all at once."""
     fall, recover = gilbert_elliott_rates(comms.loss, comms.burst)
     start = np.where(q >= 1, ((q - 1) // GE_BLOCK) * GE_BLOCK + 1, q)
     memo = (start <= memo_at) & (memo_at <= q)
     at = np.where(memo, memo_at, start)
-    bad = np.where(memo, memo_bad, link_uniforms(seed, s, r, at, _GE_START) < comms.loss)
+    bad = memo & memo_bad
+    fresh = np.flatnonzero(~memo)
+    if len(fresh):
+        bad[fresh] = uniforms(keyed_hashes(keys[fresh], r[fresh], at[fresh], _GE_START)) < comms.loss
     walking = np.flatnonzero(at < q)
     while len(walking):
         at[walking] += 1
-        u = link_uniforms(seed, s[walking], r[walking], at[walking], _GE_STEP)
+        u = uniforms(keyed_hashes(keys[walking], r[walking], at[walking], _GE_STEP))
         bad[walking] = np.where(bad[walking], u >= recover, u < fall)
         walking = walking[at[walking] < q[walking]]
     return bad
@@ -145,33 +181,39 @@ def _ge_bad(comms, seed, s, r, q, memo_at, memo_bad) -> np.ndarray:
 
 @dataclass
 class Held:
-    """Judged broadcasts waiting for their delivery tick, one entry per (message, receiver)."""
+    """Judged broadcasts waiting for their delivery tick, one column per (message, receiver)."""
 
-    receivers: np.ndarray  # int64
-    dues: np.ndarray  # int64, never before the tick they were judged at
-    senders: np.ndarray  # int64
-    seqs: np.ndarray  # int64
-    ticks: np.ndarray  # int64, the broadcast ticks
-    msgs: np.ndarray  # object: the `Nbr`
+    cols: np.ndarray  # int64 (5, K): receiver, due tick (never before the tick judged at), sender, seq, broadcast tick
+    msgs: np.ndarray  # object (K,): the `Nbr`
+    first_due: int  # the earliest due tick
 
     @staticmethod
-    def none() -> Held:
-        empty = np.empty(0, dtype=np.int64)
-        return Held(empty, empty, empty, empty, empty, np.empty(0, dtype=object))
+    def of(cols: np.ndarray, msgs: np.ndarray) -> Held:
+        return Held(cols, msgs, int(cols[1].min()) if len(msgs) else -1)
+
+    @staticmethod
+    def joined(parts: list[Held]) -> Held:
+        if len(parts) == 1:
+            return parts[0]
+        return Held.of(np.concatenate([p.cols for p in parts], axis=1), np.concatenate([p.msgs for p in parts]))
 
     def __len__(self) -> int:
-        return len(self.receivers)
+        return len(self.msgs)
 
     def where(self, mask: np.ndarray) -> Held:
-        return Held(*(a[mask] for a in self.columns()))
+        return Held.of(self.cols[:, mask], self.msgs[mask])
 
-    def joined(self, other: Held) -> Held:
-        if not len(self):
-            return other
-        return Held(*(np.concatenate((a, b)) for a, b in zip(self.columns(), other.columns())))
+    @property
+    def receivers(self) -> np.ndarray:
+        return self.cols[0]
 
-    def columns(self) -> tuple[np.ndarray, ...]:
-        return self.receivers, self.dues, self.senders, self.seqs, self.ticks, self.msgs
+    @property
+    def senders(self) -> np.ndarray:
+        return self.cols[2]
+
+    @property
+    def seqs(self) -> np.ndarray:
+        return self.cols[3]
 
 
 @dataclass
@@ -189,8 +231,16 @@ class _Stepped:
     """Which receivers stepped at a tick, and where they were (their radios' own memory)."""
 
     stepped: np.ndarray  # bool
-    x: np.ndarray  # float64
-    y: np.ndarray
+    everyone: bool  # all of them
+    ids: list[int]
+    xs: list[float]
+    ys: list[float]
+
+    def positions(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """x and y of every receiver, nan for those that did not step."""
+        x, y = np.full(n, np.nan), np.full(n, np.nan)
+        x[self.ids], y[self.ids] = self.xs, self.ys
+        return x, y
 
 
 class Radios:
@@ -199,15 +249,19 @@ class Radios:
     Gilbert-Elliott walks, the queue of held messages) and the same counters, kept summed.
 
     The in-range set a receiver's radio would remember for tick `t` is the world's links
-    of `t` (`Offer.links`), known to it if it stepped at `t + 1`."""
+    of `t` (`Offer.links`), known to it if it stepped at `t + 1`. Held messages are kept in
+    the chunks they were judged in: a chunk not due yet costs nothing at a tick."""
 
     def __init__(self, comms: CommsSection, n: int, seed: int, dt: float, period: int):
         self.comms, self.n, self.seed, self.dt, self.period = comms, n, seed, dt, period
         self.counters = RadioCounters()
-        self.held = Held.none()
+        self.keys = sender_keys(seed, np.arange(n))
+        self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
         self.steps: dict[int, _Stepped] = {}
         self.ge: dict[int, tuple[int, bool]] = {}  # receiver * n + sender -> (seq, bad) memo of the chain
+        self._edges = np.arange(n + 1)
+        self._links: tuple[RadioLinks, np.ndarray] | None = None
 
     def set(self, key: str, value) -> None:
         """`Radio.set` for every receiver (ValueError if not allowed)."""
@@ -220,7 +274,13 @@ class Radios:
 
     @property
     def in_flight(self) -> int:
-        return len(self.held)
+        return sum(map(len, self.held))
+
+    def _receivers(self, links: RadioLinks) -> np.ndarray:
+        """The receiver of each entry of `links` (kept for the links last asked about: never changed once made)."""
+        if self._links is None or self._links[0] is not links:
+            self._links = (links, np.repeat(np.arange(self.n), np.diff(links.starts)))
+        return self._links[1]
 
     def step(
         self, tick: int, ids: list[int], xs: list[float], ys: list[float], links: RadioLinks, offers: list[Offer]
@@ -231,36 +291,36 @@ class Radios:
         (id, seq), and bounds: receiver r's are `out[bounds[r]:bounds[r + 1]]`."""
         n, comms = self.n, self.comms
         stepping = np.zeros(n, dtype=bool)
-        x, y = np.full(n, np.nan), np.full(n, np.nan)
-        stepping[ids], x[ids], y[ids] = True, xs, ys
-        heard_by = np.diff(links.starts)
+        stepping[ids] = True
         if tick >= 1:  # `Radio._arrive`: a receiver that broadcast at tick - 1 counts who it missed
-            missed = np.maximum(0, n - 1 - heard_by[stepping & (self.sent_ticks == tick - 1).any(axis=0)])
+            sent = stepping & ((self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1))
+            missed = np.maximum(0, n - 1 - np.diff(links.starts)[sent])
             self.counters.dropped["range"] += int(missed.sum())
-        now = _Stepped(stepping, x, y)
+        now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
         for offer in offers:
             self._offer(comms, tick, offer, now, links)
         self.steps[tick] = now
         while len(self.steps) > MEMORY:
             del self.steps[next(iter(self.steps))]
-        return self._due(comms, tick, stepping)
+        return self._due(comms, tick, now)
 
     def _offer(self, comms: CommsSection, tick: int, offer: Offer, now: _Stepped, links: RadioLinks) -> None:
         """`Radio.offer` of one tick's broadcasts to every stepping receiver in range of their sender."""
-        n, t, c = self.n, offer.tick, self.counters
-        senders = np.fromiter(offer.by_sender, dtype=np.int64, count=len(offer.by_sender))
-        present = np.zeros(n, dtype=bool)
-        present[senders] = True
+        n, t, c, by_sender = self.n, offer.tick, self.counters, offer.by_sender
+        senders = np.fromiter(by_sender, dtype=np.int64, count=len(by_sender))
         heard = offer.links if offer.links is not None else links
-        rec = np.repeat(np.arange(n), np.diff(heard.starts))
-        keep = now.stepped[rec] & present[heard.ids]
-        rec, snd = rec[keep], heard.ids[keep]
+        rec, snd = self._receivers(heard), heard.ids
+        if not (now.everyone and len(senders) == n):  # else every entry is a stepping receiver's, from a sender
+            present = np.zeros(n, dtype=bool)
+            present[senders] = True
+            keep = now.stepped[rec] & present[snd]
+            rec, snd = rec[keep], snd[keep]
         c.received += len(rec)
         if t < tick - 1:  # a late broadcast: its tick's in-range set, if the radio stepped just after it
             after = self.steps.get(t + 1)
             knows = after.stepped[rec] if offer.links is not None and after is not None else np.zeros(len(rec), bool)
             c.late += int(np.count_nonzero(~knows))
-            current = np.repeat(np.arange(n), np.diff(links.starts)) * n + links.ids
+            current = self._receivers(links) * n + links.ids
             inside = knows | np.isin(rec * n + snd, current)  # else judged against its present set
             c.overheard += int(np.count_nonzero(~inside))
             rec, snd = rec[inside], snd[inside]
@@ -268,22 +328,23 @@ class Radios:
             return
         c.judged += len(rec)
         msg_of = np.empty(n, dtype=object)
-        msg_of[senders] = np.fromiter(offer.by_sender.values(), dtype=object, count=len(senders))
+        msg_of[senders] = np.fromiter(by_sender.values(), dtype=object, count=len(senders))
         seq_of = np.zeros(n, dtype=np.int64)
-        seq_of[senders] = [m.seq for m in offer.by_sender.values()]
-        pairs = Pairs(snd, rec, seq_of[snd], np.full(len(rec), t, dtype=np.int64))
+        seq_of[senders] = [m.seq for m in by_sender.values()]
+        pairs = Pairs(snd, rec, seq_of[snd], np.full(len(rec), t, dtype=np.int64), keys=self.keys[snd])
         if math.isfinite(comms.bandwidth):
             size_of = np.zeros(n, dtype=np.int64)
-            size_of[senders] = [frame_size(m) for m in offer.by_sender.values()]
+            size_of[senders] = [frame_size(m) for m in by_sender.values()]
             pairs.sizes = size_of[snd]
         lossy = comms.loss > 0.0
         if lossy and comms.loss_model == "distance":
             then = self.steps.get(t, now)  # own position at t, or the present one
             mine = then.stepped[rec]
-            px, py = np.where(mine, then.x[rec], now.x[rec]), np.where(mine, then.y[rec], now.y[rec])
+            (tx, ty), (nx, ny) = then.positions(n), now.positions(n)
+            px, py = np.where(mine, tx[rec], nx[rec]), np.where(mine, ty[rec], ny[rec])
             mx, my = np.zeros(n), np.zeros(n)
-            mx[senders] = [m.x for m in offer.by_sender.values()]
-            my[senders] = [m.y for m in offer.by_sender.values()]
+            mx[senders] = [m.x for m in by_sender.values()]
+            my[senders] = [m.y for m in by_sender.values()]
             pairs.distances = list(map(math.hypot, (mx[snd] - px).tolist(), (my[snd] - py).tolist()))
         ge = lossy and comms.loss_model == "gilbert_elliott"
         if ge:
@@ -298,32 +359,46 @@ class Radios:
             for k, q, bad, w in zip(links_of, pairs.seqs.tolist(), verdicts.ge_bad.tolist(), walked):
                 if w:
                     self.ge[k] = (q, bad)
-        causes = verdicts.causes
-        for code, name in enumerate(CAUSE_NAMES):
-            if name is not None:
-                c.dropped[name] += int(np.count_nonzero(causes == code))
-        kept = np.flatnonzero(causes == DELIVERED)
-        arrived = Held(
-            rec[kept],
-            np.maximum(verdicts.dues[kept], tick),
-            snd[kept],
-            pairs.seqs[kept],
-            pairs.ticks[kept],
-            msg_of[snd[kept]],
-        )
-        self.held = self.held.joined(arrived)
+        cols = np.array((rec, np.maximum(verdicts.dues, tick), snd, pairs.seqs, pairs.ticks))
+        msgs = msg_of[snd]
+        drops = np.bincount(verdicts.causes, minlength=len(CAUSE_NAMES))
+        if drops[DELIVERED] < len(rec):
+            c.dropped["bandwidth"] += int(drops[BANDWIDTH])
+            c.dropped["loss"] += int(drops[LOSS])
+            kept = verdicts.causes == DELIVERED
+            cols, msgs = cols[:, kept], msgs[kept]
+        if len(msgs):
+            self.held.append(Held.of(cols, msgs))
 
-    def _due(self, comms: CommsSection, tick: int, stepping: np.ndarray) -> tuple[list[Nbr], list[int]]:
+    def _due(self, comms: CommsSection, tick: int, now: _Stepped) -> tuple[list[Nbr], list[int]]:
         """`Radio.due` of every stepping receiver: capacity applied, by receiver then (id, seq)."""
-        n, c, held = self.n, self.counters, self.held
-        now = (held.dues <= tick) & stepping[held.receivers]
-        ready, self.held = held.where(now), held.where(~now)
+        n, c = self.n, self.counters
+        parts: list[Held] = []
+        waiting: list[Held] = []
+        for chunk in self.held:
+            if chunk.first_due > tick:
+                waiting.append(chunk)
+                continue
+            due = chunk.cols[1] <= tick
+            if not now.everyone:
+                due &= now.stepped[chunk.receivers]
+            if due.all():
+                parts.append(chunk)
+            else:
+                parts.append(chunk.where(due))
+                waiting.append(chunk.where(~due))
+        self.held = waiting if len(waiting) <= MEMORY else [Held.joined(waiting)]  # in the order judged
+        parts = [part for part in parts if len(part)]
+        if not parts:
+            return [], [0] * (n + 1)
+        ready = Held.joined(parts)
         if len(ready) > comms.capacity:
             over = np.bincount(ready.receivers, minlength=n) > comms.capacity
             if over.any():  # the lottery: each such receiver keeps its lowest hash ranks
                 idx = np.flatnonzero(over[ready.receivers])
                 rec = ready.receivers[idx]
-                rank = link_hashes(self.seed, ready.senders[idx], rec, ready.seqs[idx], _CAPACITY)
+                senders = ready.senders[idx]
+                rank = keyed_hashes(self.keys[senders], rec, ready.seqs[idx], _CAPACITY)
                 order = np.lexsort((rank, rec))
                 place = np.arange(len(order)) - np.searchsorted(rec[order], rec[order])
                 dropped = idx[order[place >= max(0, int(comms.capacity))]]
@@ -331,8 +406,9 @@ class Radios:
                 keep = np.ones(len(ready), dtype=bool)
                 keep[dropped] = False
                 ready = ready.where(keep)
-        order = np.lexsort((ready.seqs, ready.senders, ready.receivers))
+        cols = ready.cols
+        order = np.lexsort(cols[(3, 2, 0),])
         c.delivered += len(ready)
-        c.delay_ticks += int((tick - ready.ticks).sum())
-        bounds = np.searchsorted(ready.receivers[order], np.arange(n + 1))
+        c.delay_ticks += tick * len(ready) - int(cols[4].sum())
+        bounds = np.searchsorted(cols[0, order], self._edges)
         return ready.msgs[order].tolist(), bounds.tolist()
