@@ -261,7 +261,7 @@ class RunAnalysis:
         self.stats: dict[tuple[str, int], dict] = {}
         self.samples: list[tuple[float, BehaviourFigures]] = []  # (t, behaviour_figures) every BEHAVIOUR_SAMPLE_S
         self.sample_every = max(1, round(BEHAVIOUR_SAMPLE_S / info.dt))
-        self.final_vel = np.zeros((self.n, 2))
+        self._final_vel: tuple[list[float], list[float]] = ([0.0] * self.n, [0.0] * self.n)
         self.set_goal(None)
 
     def set_goal(self, goal: Goal | None) -> None:
@@ -275,20 +275,21 @@ class RunAnalysis:
     def add_truth(self, truth: Truth) -> None:
         if truth.tick <= self.last_tick:
             return
-        pos = np.column_stack([truth.x, truth.y])
+        pos = np.ascontiguousarray(np.array((truth.x, truth.y)).T)
+        waiting = np.isnan(self.time_to_goal)
         step = None
         if self.prev_pos is not None:
             step = np.hypot(*(pos - self.prev_pos).T)
             self.path += step
-            self.path_to_goal += np.where(np.isnan(self.time_to_goal), step, 0.0)
+            self.path_to_goal += np.where(waiting, step, 0.0)
         self.prev_pos = pos
         self.final = pos
-        self.final_vel = np.column_stack([truth.vx, truth.vy])
+        self._final_vel = (truth.vx, truth.vy)
         if truth.tick % self.sample_every == 0:
             self.samples.append((truth.t, behaviour_figures(pos, self.final_vel, self.goal, self.info.comms_range)))
         self.last_tick, self.last_t = truth.tick, truth.t
         to_goal = np.hypot(*(pos - self.goals).T)
-        arrived = np.isnan(self.time_to_goal) & (to_goal <= self.info.goal_radius)
+        arrived = waiting & (to_goal <= self.info.goal_radius)
         self.time_to_goal[arrived] = truth.t
         self.obstacle_minimum.add(pos, step)
         self.separation_minimum.add(pos, step)
@@ -304,6 +305,11 @@ class RunAnalysis:
 
     def add_stats(self, stats: Stats) -> None:
         self.stats[(stats.role, stats.id)] = stats.counters
+
+    @property
+    def final_vel(self) -> np.ndarray:
+        """The velocities (N, 2) of the last truth (kept as it came: most ticks never read it)."""
+        return np.ascontiguousarray(np.array(self._final_vel).T)
 
     @property
     def min_obstacle_distance(self) -> np.ndarray:

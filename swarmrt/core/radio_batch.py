@@ -47,6 +47,9 @@ _GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operand
 )
 
 
+_STREAMS = {k: np.array(k, dtype=np.uint64) for k in (_LOSS, _GE_START, _GE_STEP, _DELAY, _CAPACITY)}
+
+
 def _mix_many(x: np.ndarray) -> np.ndarray:
     """`channel._mix` on a uint64 array (wrapping arithmetic)."""
     x = x + _GOLDEN
@@ -59,7 +62,7 @@ def _mix_many(x: np.ndarray) -> np.ndarray:
 
 
 def _u64(values) -> np.ndarray:
-    return np.asarray(values, dtype=np.int64).astype(np.uint64)
+    return np.asarray(values, dtype=np.int64).view(np.uint64)  # two's complement: `& _M64`
 
 
 def sender_keys(seed: int, senders) -> np.ndarray:
@@ -71,7 +74,7 @@ def keyed_hashes(keys: np.ndarray, receivers, seqs, stream: int) -> np.ndarray:
     """`channel.link_hash` of every pair, from its sender's key (`sender_keys`), as uint64."""
     h = _mix_many(keys ^ _u64(receivers))
     h = _mix_many(h ^ _u64(seqs))
-    return _mix_many(h ^ np.uint64(stream))
+    return _mix_many(h ^ _STREAMS[stream])
 
 
 def uniforms(hashes: np.ndarray) -> np.ndarray:
@@ -117,8 +120,8 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
     n = len(pairs.senders)
     keys = pairs.keys if pairs.keys is not None else sender_keys(seed, pairs.senders)
     causes = np.zeros(n, dtype=np.int8)
-    verdicts = Verdicts(causes, np.full(n, -1, dtype=np.int64))
-    live: np.ndarray | None = None  # the pairs not dropped yet, if not all
+    live: np.ndarray | None = None  # the pairs not dropped yet, if not all of them
+    ge_judged = ge_bad = None
     if math.isfinite(comms.bandwidth):  # `bandwidth_admits`, step for step
         assert pairs.sizes is not None
         rho = (comms.bandwidth * (period * dt)) / np.maximum(pairs.sizes, 1).astype(np.float64)
@@ -126,15 +129,14 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
         refused = (rho < 1.0) & ~(np.floor(q * rho) > np.floor((q - 1) * rho))
         if refused.any():
             causes[refused] = BANDWIDTH
-            live = np.flatnonzero(~refused)
-    pick = (lambda a: a) if live is None else (lambda a: a[live])  # noqa: E731
-    k, r, q = pick(keys), pick(pairs.receivers), pick(pairs.seqs)
+            live = (~refused).nonzero()[0]
     if comms.loss > 0.0:
+        k, r, q = _at(live, keys), _at(live, pairs.receivers), _at(live, pairs.seqs)
         if comms.loss_model == "gilbert_elliott":
-            bad = _ge_bad(comms, k, r, q, pick(pairs.memo_at), pick(pairs.memo_bad))
-            verdicts.ge_judged, verdicts.ge_bad = causes == DELIVERED, np.zeros(n, dtype=bool)
-            verdicts.ge_bad[slice(None) if live is None else live] = bad
-            lost = bad
+            assert pairs.memo_at is not None and pairs.memo_bad is not None
+            lost = _ge_bad(comms, k, r, q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad))
+            ge_judged, ge_bad = causes == DELIVERED, np.zeros(n, dtype=bool)
+            ge_bad[ge_judged] = lost
         else:
             p: np.ndarray | float = comms.loss
             if comms.loss_model == "distance":
@@ -143,18 +145,23 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
                 p = np.array([distance_loss(comms.loss, pairs.distances[i], comms.range) for i in at])
             lost = uniforms(keyed_hashes(k, r, q, _LOSS)) < p
         if lost.any():
-            causes[np.flatnonzero(lost) if live is None else live[lost]] = LOSS
-            live = np.flatnonzero(causes == DELIVERED)
-            k, r, q = keys[live], pairs.receivers[live], pairs.seqs[live]
+            causes[lost if live is None else live[lost]] = LOSS
+            live = (causes == DELIVERED).nonzero()[0]
     lo, hi = delay_window(comms.latency, comms.jitter, dt)
-    due = (pairs.ticks if live is None else pairs.ticks[live]) + lo
+    due = _at(live, pairs.ticks) + lo
     if hi != lo:
-        due += (uniforms(keyed_hashes(k, r, q, _DELAY)) * (hi - lo + 1)).astype(np.int64)
+        u = uniforms(keyed_hashes(_at(live, keys), _at(live, pairs.receivers), _at(live, pairs.seqs), _DELAY))
+        due += (u * (hi - lo + 1)).astype(np.int64)
     if live is None:
-        verdicts.dues = due
-    else:
-        verdicts.dues[live] = due
-    return verdicts
+        return Verdicts(causes, due, ge_judged, ge_bad)
+    dues = np.full(n, -1, dtype=np.int64)
+    dues[live] = due
+    return Verdicts(causes, dues, ge_judged, ge_bad)
+
+
+def _at(live: np.ndarray | None, column: np.ndarray) -> np.ndarray:
+    """A column at the live pairs (all of them if None)."""
+    return column if live is None else column[live]
 
 
 def _ge_bad(comms, keys, r, q, memo_at, memo_bad) -> np.ndarray:
@@ -164,10 +171,10 @@ def _ge_bad(comms, keys, r, q, memo_at, memo_bad) -> np.ndarray:
     memo = (start <= memo_at) & (memo_at <= q)
     at = np.where(memo, memo_at, start)
     bad = memo & memo_bad
-    fresh = np.flatnonzero(~memo)
+    fresh = (~memo).nonzero()[0]
     if len(fresh):
         bad[fresh] = uniforms(keyed_hashes(keys[fresh], r[fresh], at[fresh], _GE_START)) < comms.loss
-    walking = np.flatnonzero(at < q)
+    walking = (at < q).nonzero()[0]
     while len(walking):
         at[walking] += 1
         u = uniforms(keyed_hashes(keys[walking], r[walking], at[walking], _GE_STEP))
@@ -261,7 +268,7 @@ class Radios:
         self.steps: dict[int, _Stepped] = {}
         self.ge: dict[int, tuple[int, bool]] = {}  # receiver * n + sender -> (seq, bad) memo of the chain
         self._edges = np.arange(n + 1)
-        self._links: tuple[RadioLinks, np.ndarray] | None = None
+        self._links: tuple[RadioLinks, np.ndarray, np.ndarray] | None = None
 
     def set(self, key: str, value) -> None:
         """`Radio.set` for every receiver (ValueError if not allowed)."""
@@ -276,11 +283,13 @@ class Radios:
     def in_flight(self) -> int:
         return sum(map(len, self.held))
 
-    def _receivers(self, links: RadioLinks) -> np.ndarray:
-        """The receiver of each entry of `links` (kept for the links last asked about: never changed once made)."""
+    def _entries(self, links: RadioLinks) -> tuple[np.ndarray, np.ndarray]:
+        """How many each receiver hears in `links` and the receiver of each entry (kept for
+        the links last asked about: links never change once made)."""
         if self._links is None or self._links[0] is not links:
-            self._links = (links, np.repeat(np.arange(self.n), np.diff(links.starts)))
-        return self._links[1]
+            counts = links.starts[1:] - links.starts[:-1]
+            self._links = (links, counts, np.repeat(self._edges[:-1], counts))
+        return self._links[1], self._links[2]
 
     def step(
         self, tick: int, ids: list[int], xs: list[float], ys: list[float], links: RadioLinks, offers: list[Offer]
@@ -294,7 +303,7 @@ class Radios:
         stepping[ids] = True
         if tick >= 1:  # `Radio._arrive`: a receiver that broadcast at tick - 1 counts who it missed
             sent = stepping & ((self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1))
-            missed = np.maximum(0, n - 1 - np.diff(links.starts)[sent])
+            missed = np.maximum(0, n - 1 - self._entries(links)[0][sent])
             self.counters.dropped["range"] += int(missed.sum())
         now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
         for offer in offers:
@@ -309,7 +318,7 @@ class Radios:
         n, t, c, by_sender = self.n, offer.tick, self.counters, offer.by_sender
         senders = np.fromiter(by_sender, dtype=np.int64, count=len(by_sender))
         heard = offer.links if offer.links is not None else links
-        rec, snd = self._receivers(heard), heard.ids
+        rec, snd = self._entries(heard)[1], heard.ids
         if not (now.everyone and len(senders) == n):  # else every entry is a stepping receiver's, from a sender
             present = np.zeros(n, dtype=bool)
             present[senders] = True
@@ -320,7 +329,7 @@ class Radios:
             after = self.steps.get(t + 1)
             knows = after.stepped[rec] if offer.links is not None and after is not None else np.zeros(len(rec), bool)
             c.late += int(np.count_nonzero(~knows))
-            current = self._receivers(links) * n + links.ids
+            current = self._entries(links)[1] * n + links.ids
             inside = knows | np.isin(rec * n + snd, current)  # else judged against its present set
             c.overheard += int(np.count_nonzero(~inside))
             rec, snd = rec[inside], snd[inside]
