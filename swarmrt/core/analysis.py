@@ -69,7 +69,7 @@ class _RunningMinimum:
 
     def _due(self, floor: np.ndarray | float) -> np.ndarray:
         """The agents whose bound does not lie above `floor`, kept as pending."""
-        due = np.flatnonzero(~(self.base - self.slack - BOUND_MARGIN > floor))
+        due = (~(self.base - self.slack - BOUND_MARGIN > floor)).nonzero()[0]
         if len(due):
             self._agents.append(due)
             self._slack.append(self.slack[due])
