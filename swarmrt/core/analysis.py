@@ -24,11 +24,18 @@ BOUND_MARGIN = 1e-6  # m: a lower bound's slack, far above a distance's rounding
 
 def largest_group(pos: np.ndarray, reach: float) -> int:
     """Agents in the largest group connected by links no longer than `reach`."""
-    n = len(pos)
-    if n == 0:
-        return 0
+    return largest_linked(square_distances_all(pos) <= reach * reach)
+
+
+def square_distances_all(pos: np.ndarray) -> np.ndarray:
+    """Squared distances (N, N) between every two agents."""
     diff = pos[:, None, :] - pos[None, :, :]
-    near = np.einsum("ijk,ijk->ij", diff, diff) <= reach * reach
+    return np.einsum("ijk,ijk->ij", diff, diff)
+
+
+def largest_linked(near: np.ndarray) -> int:
+    """Agents in the largest group connected by the links `near` (N, N)."""
+    n = len(near)
     seen = np.zeros(n, dtype=bool)
     best = 0
     for start in range(n):
@@ -209,14 +216,14 @@ def behaviour_figures(pos: np.ndarray, vel: np.ndarray, goal: Goal | None, reach
     leader_distance_min/max for `formation` and `follow_leader`).
     """
     n = len(pos)
-    diff = pos[:, None, :] - pos[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    d2 = square_distances_all(pos)
+    dist = np.sqrt(d2)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     unit = np.where(speed[:, None] > 1e-9, vel / np.maximum(speed, 1e-9)[:, None], 0.0)
     out = {
         "diameter": float(dist.max()) if n > 1 else 0.0,
         "polarisation": float(np.hypot(*unit.mean(axis=0))) if n else 0.0,
-        "largest_group": largest_group(pos, reach) if math.isfinite(reach) else n,
+        "largest_group": largest_linked(d2 <= reach * reach) if math.isfinite(reach) else n,
         **no_figures(),
     }
     if goal is not None:

@@ -10,6 +10,7 @@ functions per pair: C's `pow` and `math.hypot` round differently from numpy's.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -40,6 +41,7 @@ from swarmrt.core.schema import CommsSection
 DELIVERED, BANDWIDTH, LOSS = 0, 1, 2
 CAUSE_NAMES = (None, "bandwidth", "loss")
 NO_MEMO = np.iinfo(np.int64).min  # a Gilbert-Elliott memo that never applies
+_delay_window = functools.lru_cache(maxsize=16)(delay_window)  # the same few settings every tick
 
 
 _GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operands than numpy scalars
@@ -147,7 +149,7 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
         if lost.any():
             causes[lost if live is None else live[lost]] = LOSS
             live = (causes == DELIVERED).nonzero()[0]
-    lo, hi = delay_window(comms.latency, comms.jitter, dt)
+    lo, hi = _delay_window(comms.latency, comms.jitter, dt)
     due = _at(live, pairs.ticks) + lo
     if hi != lo:
         u = uniforms(keyed_hashes(_at(live, keys), _at(live, pairs.receivers), _at(live, pairs.seqs), _DELAY))
@@ -416,7 +418,7 @@ class Radios:
                 keep[dropped] = False
                 ready = ready.where(keep)
         cols = ready.cols
-        order = np.lexsort(cols[(3, 2, 0),])
+        order = np.lexsort((cols[3], cols[2], cols[0]))
         c.delivered += len(ready)
         c.delay_ticks += tick * len(ready) - int(cols[4].sum())
         bounds = np.searchsorted(cols[0, order], self._edges)
