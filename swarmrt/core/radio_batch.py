@@ -278,8 +278,9 @@ class Radios:
 
     def sent(self, senders: np.ndarray, tick: int) -> None:
         """`Radio.sent` for each of `senders`, who broadcast at `tick`."""
-        self.sent_ticks[0, senders] = self.sent_ticks[1, senders]
-        self.sent_ticks[1, senders] = tick
+        before, last = self.sent_ticks
+        before[senders] = last[senders]
+        last[senders] = tick
 
     @property
     def in_flight(self) -> int:
@@ -421,5 +422,5 @@ class Radios:
         order = np.lexsort((cols[3], cols[2], cols[0]))
         c.delivered += len(ready)
         c.delay_ticks += tick * len(ready) - int(cols[4].sum())
-        bounds = np.searchsorted(cols[0, order], self._edges)
+        bounds = np.searchsorted(cols[0][order], self._edges)
         return ready.msgs[order].tolist(), bounds.tolist()
