@@ -111,6 +111,8 @@ class ObstacleMinimum(_RunningMinimum):
     agent moved, so the slack is the agent's path.
     """
 
+    BATCH = 128  # pending agents stay due until evaluated: past ~128 points more are evaluated than saved
+
     def __init__(self, obstacles: Obstacles, n: int):
         super().__init__(n)
         self.obstacles = obstacles
