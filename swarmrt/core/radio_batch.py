@@ -418,9 +418,12 @@ class Radios:
                 keep = np.ones(len(ready), dtype=bool)
                 keep[dropped] = False
                 ready = ready.where(keep)
-        cols = ready.cols
-        order = np.lexsort((cols[3], cols[2], cols[0]))
+        cols, msgs = ready.cols, ready.msgs
         c.delivered += len(ready)
         c.delay_ticks += tick * len(ready) - int(cols[4].sum())
-        bounds = np.searchsorted(cols[0][order], self._edges)
-        return ready.msgs[order].tolist(), bounds.tolist()
+        receivers = cols[0]
+        link = receivers * n + cols[2]
+        if not (link[1:] > link[:-1]).all():  # else in order already (as one tick's links list them)
+            order = np.lexsort((cols[3], cols[2], receivers))
+            receivers, msgs = receivers[order], msgs[order]
+        return msgs.tolist(), np.searchsorted(receivers, self._edges).tolist()
