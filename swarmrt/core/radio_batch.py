@@ -373,11 +373,13 @@ class Radios:
                     self.ge[k] = (q, bad)
         cols = np.array((rec, np.maximum(verdicts.dues, tick), snd, pairs.seqs, pairs.ticks))
         msgs = msg_of[snd]
-        drops = np.bincount(verdicts.causes, minlength=len(CAUSE_NAMES))
-        if drops[DELIVERED] < len(rec):
-            c.dropped["bandwidth"] += int(drops[BANDWIDTH])
-            c.dropped["loss"] += int(drops[LOSS])
-            kept = verdicts.causes == DELIVERED
+        causes = verdicts.causes
+        dropped = int(np.count_nonzero(causes))
+        if dropped:
+            refused = int(np.count_nonzero(causes == BANDWIDTH))
+            c.dropped["bandwidth"] += refused
+            c.dropped["loss"] += dropped - refused
+            kept = causes == DELIVERED
             cols, msgs = cols[:, kept], msgs[kept]
         if len(msgs):
             self.held.append(Held.of(cols, msgs))
