@@ -42,13 +42,9 @@ DELIVERED, BANDWIDTH, LOSS = 0, 1, 2
 CAUSE_NAMES = (None, "bandwidth", "loss")
 NO_MEMO = np.iinfo(np.int64).min  # a Gilbert-Elliott memo that never applies
 _delay_window = functools.lru_cache(maxsize=16)(delay_window)  # the same few settings every tick
-
-
 _GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operands than numpy scalars
     np.array(k, dtype=np.uint64) for k in (0x9E3779B97F4A7C15, 0xBF58476D1CE4E5B9, 0x94D049BB133111EB, 30, 27, 31, 11)
 )
-
-
 _STREAMS = {k: np.array(k, dtype=np.uint64) for k in (_LOSS, _GE_START, _GE_STEP, _DELAY, _CAPACITY)}
 
 
@@ -398,11 +394,12 @@ class Radios:
                 due &= now.stepped[chunk.receivers]
             if due.all():
                 parts.append(chunk)
-            else:
+            elif due.any():
                 parts.append(chunk.where(due))
                 waiting.append(chunk.where(~due))
+            else:  # due, but for receivers not stepping
+                waiting.append(chunk)
         self.held = waiting if len(waiting) <= MEMORY else [Held.joined(waiting)]  # in the order judged
-        parts = [part for part in parts if len(part)]
         if not parts:
             return [], [0] * (n + 1)
         ready = Held.joined(parts)
