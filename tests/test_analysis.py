@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmrt.config.world import load_world
-from swarmrt.core.analysis import RunAnalysis
+from swarmrt.core.analysis import RunAnalysis, SeparationMinimum
 from swarmrt.core.messages import Truth, WorldInfo
 from swarmrt.core.world_model import WorldModel
 
@@ -116,3 +116,28 @@ def test_minima_read_while_running_equal_every_agent_every_tick():
             distance_min, _, separation = straightforward(info, walk_pos[: k + 1])
             assert np.array_equal(analysis.min_obstacle_distance, distance_min)
             assert analysis.min_separation == separation
+
+
+def test_a_tick_with_a_nan_or_inf_position_spoils_that_ticks_pair_minimum_only():
+    """A corrupt log's truth: as when every tick is evaluated on its own, a nan distance makes
+    that tick's pair minimum nan, which lowers nothing; the other ticks count."""
+    info = world_info("corridor.toml", 5)
+    walk_pos = walk(info, 11, 120, 0.05, 0.0)
+    for k, agent, value in ((40, 2, np.nan), (77, 1, np.inf)):
+        walk_pos[k] = walk_pos[k].copy()
+        walk_pos[k][agent] = value
+    with np.errstate(invalid="ignore"):  # inf - inf
+        expected = math.inf
+        for pos in walk_pos:
+            diff = pos[:, None, :] - pos[None, :, :]
+            d2 = np.einsum("ijk,ijk->ij", diff, diff)
+            np.fill_diagonal(d2, np.inf)
+            expected = min(expected, float(np.sqrt(d2.min())))
+        for batch in (1, 7, 512):
+            separation = SeparationMinimum(5)
+            separation.BATCH = batch
+            previous = None
+            for pos in walk_pos:
+                separation.add(pos, None if previous is None else np.hypot(*(pos - previous).T))
+                previous = pos
+            assert separation.minimum == expected

@@ -184,11 +184,14 @@ class SeparationMinimum(_RunningMinimum):
             self._pending(len(due) * n // 8)
 
     def _evaluate(self, agents: np.ndarray) -> np.ndarray:
-        rows = np.repeat(np.stack(self._ticks), [len(due) for due in self._agents], axis=0)
-        d2 = square_distances(agents, rows)
+        counts = np.array([len(due) for due in self._agents])
+        d2 = square_distances(agents, np.repeat(np.stack(self._ticks), counts, axis=0)).min(axis=1)
         self._ticks = []
-        self._minimum = min(self._minimum, float(np.sqrt(d2.min())))
-        return np.sqrt(d2.min(axis=1))
+        each_tick = np.minimum.reduceat(d2, np.cumsum(counts) - counts)
+        known = each_tick[~np.isnan(each_tick)]  # a tick with a nan distance (a corrupt log) lowers nothing
+        if len(known):
+            self._minimum = min(self._minimum, float(np.sqrt(known.min())))
+        return np.sqrt(d2)
 
 
 class BehaviourFigures(TypedDict):
