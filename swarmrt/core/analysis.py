@@ -24,11 +24,18 @@ BOUND_MARGIN = 1e-6  # m: a lower bound's slack, far above a distance's rounding
 
 def largest_group(pos: np.ndarray, reach: float) -> int:
     """Agents in the largest group connected by links no longer than `reach`."""
-    n = len(pos)
-    if n == 0:
-        return 0
+    return largest_linked(square_distances_all(pos) <= reach * reach)
+
+
+def square_distances_all(pos: np.ndarray) -> np.ndarray:
+    """Squared distances (N, N) between every two agents."""
     diff = pos[:, None, :] - pos[None, :, :]
-    near = np.einsum("ijk,ijk->ij", diff, diff) <= reach * reach
+    return np.einsum("ijk,ijk->ij", diff, diff)
+
+
+def largest_linked(near: np.ndarray) -> int:
+    """Agents in the largest group connected by the links `near` (N, N)."""
+    n = len(near)
     seen = np.zeros(n, dtype=bool)
     best = 0
     for start in range(n):
@@ -45,74 +52,146 @@ def largest_group(pos: np.ndarray, reach: float) -> int:
     return best
 
 
-class ObstacleMinimum:
-    """Each agent's running minimum distance to the obstacles, evaluating `surface_distance`
-    only for the agents that could lower it this tick.
+class _RunningMinimum:
+    """A running minimum over the agents' distances, evaluating only the agents that could
+    lower it, and those in batches: one numpy call over many ticks' due agents costs little
+    more than one tick's, and a point's distance does not depend on its batch.
 
-    The signed distance to the obstacles is 1-Lipschitz: it changes by at most how far the
-    agent moved. So the last exact distance minus the path since bounds it from below, and an
-    agent whose bound lies above its running minimum cannot lower it; the minima come out as
-    if every agent were evaluated every tick.
+    Each agent keeps a lower bound on its distance: `base` (its value at its last evaluated
+    tick) less `slack` (how much it can have shrunk since, see the subclasses). An agent
+    whose bound lies above the running minimum cannot lower it this tick. Bounds and minima
+    of the pending evaluations are not known yet: the last known ones are, and they are
+    conservative (a bound is lower, a minimum higher), so no agent is wrongly skipped and
+    the minima come out as if every agent were evaluated every tick.
     """
 
+    BATCH = 512  # the pending cost (points, or pairs / 8) that evaluates them
+
+    def __init__(self, n: int):
+        self.base = np.full(n, -np.inf)
+        self.slack = np.zeros(n)
+        self._agents: list[np.ndarray] = []  # pending: the due agents of each tick
+        self._slack: list[np.ndarray] = []  # their slack then
+        self._cost = 0
+
+    def _due(self, floor: np.ndarray | float) -> np.ndarray:
+        """The agents whose bound does not lie above `floor`, kept as pending."""
+        due = (~(self.base - self.slack - BOUND_MARGIN > floor)).nonzero()[0]
+        if len(due):
+            self._agents.append(due)
+            self._slack.append(self.slack[due])
+        return due
+
+    def _pending(self, cost: int) -> None:
+        self._cost += cost
+        if self._cost >= self.BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        """Evaluate the pending agents: the minimum lowered, their bounds renewed."""
+        if not self._agents:
+            return
+        agents = np.concatenate(self._agents)
+        values = self._evaluate(agents)
+        last = len(agents) - 1 - np.unique(agents[::-1], return_index=True)[1]  # each agent's latest
+        latest = agents[last]
+        self.base[latest] = values[last]
+        self.slack[latest] -= np.concatenate(self._slack)[last]  # the slack gathered since then
+        self._agents, self._slack, self._cost = [], [], 0
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        """Each pending agent's distance (in the order kept), its minimum folded in."""
+        raise NotImplementedError
+
+
+class ObstacleMinimum(_RunningMinimum):
+    """Each agent's running minimum distance to the obstacles.
+
+    The signed distance to the obstacles is 1-Lipschitz: it changes by at most how far the
+    agent moved, so the slack is the agent's path.
+    """
+
+    BATCH = 128  # pending agents stay due until evaluated: past ~128 points more are evaluated than saved
+
     def __init__(self, obstacles: Obstacles, n: int):
+        super().__init__(n)
         self.obstacles = obstacles
-        self.distance = np.full(n, np.inf)  # running minimum distance
-        self.exact = np.full(n, -np.inf)  # the last evaluated distance
-        self.moved = np.zeros(n)  # path since then
+        self._minimum = np.full(n, np.inf)
+        self._points: list[np.ndarray] = []
+
+    @property
+    def distance(self) -> np.ndarray:
+        """The running minimum distance of each agent."""
+        self.flush()
+        return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
         if step is not None:
-            self.moved += step
-        due = np.flatnonzero(~(self.exact - self.moved - BOUND_MARGIN > self.distance))
-        if not len(due):
-            return
-        distance, _ = self.obstacles.surface_distance(pos[due])
-        self.exact[due] = distance
-        self.moved[due] = 0.0
-        self.distance[due] = np.minimum(self.distance[due], distance)
+            self.slack += step
+        due = self._due(self._minimum)
+        if len(due):
+            self._points.append(pos[due])
+            self._pending(len(due))
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        distance, _ = self.obstacles.surface_distance(np.concatenate(self._points))
+        self._points = []
+        np.minimum.at(self._minimum, agents, distance)
+        return distance
 
 
 def square_distances(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """Squared distances (len(rows), N) from the agents `rows` to every agent (inf to itself)."""
-    diff = pos[rows][:, None, :] - pos[None, :, :]
+    """Squared distances (len(rows), N) from the agents `rows` to every agent (inf to itself),
+    `pos` (len(rows), N, 2) the positions of each row's tick."""
+    each = np.arange(len(rows))
+    diff = pos[each, rows][:, None, :] - pos
     d2 = np.einsum("ijk,ijk->ij", diff, diff)
-    d2[np.arange(len(rows)), rows] = np.inf
+    d2[each, rows] = np.inf
     return d2
 
 
-class SeparationMinimum:
+class SeparationMinimum(_RunningMinimum):
     """The running minimum distance between two agents, computing only the rows of agents that
-    could be in a pair closer than it this tick.
+    could be in a pair closer than it.
 
     A pair's distance shrinks by at most the sum of both agents' moves, so an agent's nearest
-    neighbour at its last evaluation, less its own path since and the largest path any agent
-    took since (summed tick by tick), bounds its distance to every other agent from below. A
-    pair below the running minimum has both agents' bounds below it, so the rows of the agents
-    whose bound is not above it hold that pair: the minimum is the all-pairs one, bit for bit.
+    neighbour at its last evaluation, less its own path since and the largest step any agent
+    took at each tick since (the slack), bounds its distance to every other agent from below.
+    A pair below the running minimum has both agents' bounds below it, so the rows of the
+    agents whose bound is not above it hold that pair: the minimum is the all-pairs one, bit
+    for bit.
     """
 
     def __init__(self, n: int):
-        self.minimum = math.inf
-        self.nearest = np.full(n, -np.inf)  # nearest-neighbour distance at the last evaluation
-        self.moved = np.zeros(n)  # own path since then
-        self.others = np.zeros(n)  # the sum over ticks since then of the largest step of any agent
+        super().__init__(n)
+        self._minimum = math.inf
+        self._ticks: list[np.ndarray] = []  # pending: the positions (N, 2) of each tick
+
+    @property
+    def minimum(self) -> float:
+        self.flush()
+        return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
         n = len(pos)
         if n < 2:
             return
         if step is not None:
-            self.moved += step
-            self.others += step.max()
-        due = np.flatnonzero(~(self.nearest - self.moved - self.others - BOUND_MARGIN > self.minimum))
-        if not len(due):
-            return
-        d2 = square_distances(due, pos)
-        self.minimum = min(self.minimum, float(np.sqrt(d2.min())))
-        self.nearest[due] = np.sqrt(d2.min(axis=1))
-        self.moved[due] = 0.0
-        self.others[due] = 0.0
+            self.slack += step + step.max()
+        due = self._due(self._minimum)
+        if len(due):
+            self._ticks.append(pos)
+            self._pending(len(due) * n // 8)
+
+    def _evaluate(self, agents: np.ndarray) -> np.ndarray:
+        counts = np.array([len(due) for due in self._agents])
+        d2 = square_distances(agents, np.repeat(np.stack(self._ticks), counts, axis=0)).min(axis=1)
+        self._ticks = []
+        each_tick = np.minimum.reduceat(d2, np.cumsum(counts) - counts)
+        known = each_tick[~np.isnan(each_tick)]  # a tick with a nan distance (a corrupt log) lowers nothing
+        if len(known):
+            self._minimum = min(self._minimum, float(np.sqrt(known.min())))
+        return np.sqrt(d2)
 
 
 class BehaviourFigures(TypedDict):
@@ -142,14 +221,14 @@ def behaviour_figures(pos: np.ndarray, vel: np.ndarray, goal: Goal | None, reach
     leader_distance_min/max for `formation` and `follow_leader`).
     """
     n = len(pos)
-    diff = pos[:, None, :] - pos[None, :, :]
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    d2 = square_distances_all(pos)
+    dist = np.sqrt(d2)
     speed = np.hypot(vel[:, 0], vel[:, 1])
     unit = np.where(speed[:, None] > 1e-9, vel / np.maximum(speed, 1e-9)[:, None], 0.0)
     out = {
         "diameter": float(dist.max()) if n > 1 else 0.0,
         "polarisation": float(np.hypot(*unit.mean(axis=0))) if n else 0.0,
-        "largest_group": largest_group(pos, reach) if math.isfinite(reach) else n,
+        "largest_group": largest_linked(d2 <= reach * reach) if math.isfinite(reach) else n,
         **no_figures(),
     }
     if goal is not None:
@@ -194,7 +273,7 @@ class RunAnalysis:
         self.stats: dict[tuple[str, int], dict] = {}
         self.samples: list[tuple[float, BehaviourFigures]] = []  # (t, behaviour_figures) every BEHAVIOUR_SAMPLE_S
         self.sample_every = max(1, round(BEHAVIOUR_SAMPLE_S / info.dt))
-        self.final_vel = np.zeros((self.n, 2))
+        self._final_vel: tuple[list[float], list[float]] = ([0.0] * self.n, [0.0] * self.n)
         self.set_goal(None)
 
     def set_goal(self, goal: Goal | None) -> None:
@@ -208,20 +287,21 @@ class RunAnalysis:
     def add_truth(self, truth: Truth) -> None:
         if truth.tick <= self.last_tick:
             return
-        pos = np.column_stack([truth.x, truth.y])
+        pos = np.ascontiguousarray(np.array((truth.x, truth.y)).T)
+        waiting = np.isnan(self.time_to_goal)
         step = None
         if self.prev_pos is not None:
             step = np.hypot(*(pos - self.prev_pos).T)
             self.path += step
-            self.path_to_goal += np.where(np.isnan(self.time_to_goal), step, 0.0)
+            self.path_to_goal += np.where(waiting, step, 0.0)
         self.prev_pos = pos
         self.final = pos
-        self.final_vel = np.column_stack([truth.vx, truth.vy])
+        self._final_vel = (truth.vx, truth.vy)
         if truth.tick % self.sample_every == 0:
             self.samples.append((truth.t, behaviour_figures(pos, self.final_vel, self.goal, self.info.comms_range)))
         self.last_tick, self.last_t = truth.tick, truth.t
         to_goal = np.hypot(*(pos - self.goals).T)
-        arrived = np.isnan(self.time_to_goal) & (to_goal <= self.info.goal_radius)
+        arrived = waiting & (to_goal <= self.info.goal_radius)
         self.time_to_goal[arrived] = truth.t
         self.obstacle_minimum.add(pos, step)
         self.separation_minimum.add(pos, step)
@@ -237,6 +317,11 @@ class RunAnalysis:
 
     def add_stats(self, stats: Stats) -> None:
         self.stats[(stats.role, stats.id)] = stats.counters
+
+    @property
+    def final_vel(self) -> np.ndarray:
+        """The velocities (N, 2) of the last truth (kept as it came: most ticks never read it)."""
+        return np.ascontiguousarray(np.array(self._final_vel).T)
 
     @property
     def min_obstacle_distance(self) -> np.ndarray:
