@@ -8,6 +8,7 @@ Units are metres and radians.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,8 @@ from swarmrt.core.grid import CellLists, canonical, grown, ragged
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
 _GRID_CELLS = 256  # an obstacle grid's cells are at least 1/256 of the bounds' longer side
 _GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
+_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # the bounds walls' inward directions along their axes
+_DENSE_PAIRS = 4096  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
 
 
 def wrap_angle(angles):
@@ -85,16 +88,19 @@ def _ray_circle_entry(ox, oy, ux, uy, cx, cy, radius):
     return np.where((discriminant >= 0.0) & (entry >= 0.0), entry, np.inf)
 
 
-def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
-    """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner).
+def _disc_in_reach(dx, dy, radius, max_range: float):
+    """Whether a disc whose centre is (dx, dy) from a ray's origin can be hit within max_range:
+    not if that centre is farther than max_range + radius (with the grid's slack). One test
+    per disc spares the work per ray."""
+    reach = grown(max_range + radius, 0.0)
+    return dx * dx + dy * dy <= reach * reach
 
-    Discs whose centre is farther than max_range + radius (with the grid's slack) cannot be
-    hit in range: one test per disc spares the work per ray.
-    """
+
+def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
+    """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner)."""
     dx = discs[:, 0] - origins[owner, 0]
     dy = discs[:, 1] - origins[owner, 1]
-    reach = grown(max_range + discs[:, 2], 0.0)
-    near = np.flatnonzero(dx * dx + dy * dy <= reach * reach)
+    near = np.flatnonzero(_disc_in_reach(dx, dy, discs[:, 2], max_range))
     owner, discs = owner[near], discs[near]
     entry = _ray_circle_entry(
         origins[owner, 0, None],
@@ -108,12 +114,28 @@ def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
     return _min_per_owner(owner, entry, ux.shape)
 
 
-def _ray_segment_entry(ox, oy, ux, uy, segments):
-    """Distance along unit rays (P, R) from origins (P, 1) to segments (P, 4); inf if missed."""
-    ax = segments[:, 0, None]
-    ay = segments[:, 1, None]
-    ex = segments[:, 2, None] - ax
-    ey = segments[:, 3, None] - ay
+def _hidden(candidate, ox, rays: int) -> np.ndarray:
+    """(K, N * rays): each origin's x per candidate (rows) and ray (columns), nan where the pair
+    is no candidate: nan fails every hit test, so that pair misses."""
+    return np.where(candidate, ox, np.nan).T.repeat(rays, axis=1)
+
+
+def _disc_hits(ox, oy, rays: int, ray_oy, ux, uy, cx, cy, radius, max_range: float, candidate):
+    """(N * rays,) nearest entry into the discs (K,) that `candidate` (N, K) allows and that are
+    in reach, of the rays (flat, `rays` per origin (N, 1)), every pair at once; inf if none."""
+    candidate = candidate & _disc_in_reach(cx - ox, cy - oy, radius, max_range)
+    used = np.flatnonzero(candidate.any(axis=0))
+    if not len(used):
+        return np.inf
+    radius = radius[used, None] if np.ndim(radius) else radius
+    hidden_ox = _hidden(candidate[:, used], ox, rays)
+    return _ray_circle_entry(hidden_ox, ray_oy, ux, uy, cx[used, None], cy[used, None], radius).min(axis=0)
+
+
+def _ray_segment_entry(ox, oy, ux, uy, ax, ay, bx, by):
+    """Distance along unit rays from origins to segments a→b, elementwise; inf if missed."""
+    ex = bx - ax
+    ey = by - ay
     wx = ax - ox
     wy = ay - oy
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -201,6 +223,7 @@ class Obstacles:
     _segments: np.ndarray = field(init=False, repr=False)
     _first_edge: np.ndarray = field(init=False, repr=False)  # (P + 1,) polygon p: [first[p], first[p+1])
     _boxes: np.ndarray = field(init=False, repr=False)  # (C + P, 4) bounding boxes, for the grid
+    _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
     _grids: dict = field(init=False, repr=False)  # grid cell size -> CellLists of _boxes
     _span: float = field(init=False, repr=False)  # the bounds' longer side
     _cell_floor: float = field(init=False, repr=False)  # the smallest cell (and first reach) used
@@ -242,6 +265,7 @@ class Obstacles:
             "_segments": np.vstack([self.edges, walls]),
             "_first_edge": np.searchsorted(self.edge_polygon, np.arange(len(self.polygons) + 1)),
             "_boxes": np.vstack(boxes),
+            "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
             "_grids": {},
             "_span": max(xmax - xmin, ymax - ymin),
             "_cell_floor": max(xmax - xmin, ymax - ymin) / _GRID_CELLS,
@@ -255,13 +279,17 @@ class Obstacles:
         count = len(self._boxes)
         if not np.isfinite(reach):
             return np.divmod(np.arange(len(points) * count), max(count, 1))
+        return self._grid(reach).near(points, reach)
+
+    def _grid(self, reach: float) -> CellLists:
+        """The grid of the obstacles' boxes for queries of this reach, built once per reach."""
         cell = max(reach, self._cell_floor)
         grid = self._grids.get(cell)
         if grid is None:
             if len(self._grids) >= _GRIDS_KEPT:
                 self._grids.clear()
             grid = self._grids[cell] = CellLists(self._boxes, cell)
-        return grid.near(points, reach)
+        return grid
 
     def _split(self, query, obstacle):
         """Candidate pairs split into (query, circle) and (query, polygon)."""
@@ -308,11 +336,14 @@ class Obstacles:
         dy = py - cy
         return np.sqrt(dx * dx + dy * dy), np.stack([cx, cy], axis=-1)
 
-    def _walls_near(self, points, reach: float):
-        """(query, segment) of the bounds walls whose line lies within reach of each point."""
-        gap = np.abs(points[:, [0, 1, 0, 1]] - self.bounds)  # left, bottom, right, top
-        query, wall = np.nonzero(gap <= grown(reach, self._span))
-        return query, len(self.edges) + wall
+    def _wall_gaps(self, points) -> np.ndarray:
+        """(N, 4) distance of each point from each bounds wall's line (left, bottom, right, top),
+        negative on the outer side."""
+        return (points[:, [0, 1, 0, 1]] - self.bounds) * _INWARD
+
+    def _walls_within(self, points, reach: float) -> np.ndarray:
+        """(N, 4) whether each bounds wall's line lies within reach of each point."""
+        return np.abs(self._wall_gaps(points)) <= grown(reach, self._span)
 
     def _outside_bounds(self, points) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.bounds
@@ -350,8 +381,13 @@ class Obstacles:
 
     def _surface_within(self, points, max_range: float):
         """surface_distance looking only at the obstacles that can be within max_range."""
+        query, obstacle = self._near(points, max_range)
+        if not len(query) and (self._wall_gaps(points) > grown(max_range, self._span)).all():
+            # No obstacle can be within max_range and every point is inside the bounds, farther
+            # than that from each wall's line: nothing is near.
+            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         rows = np.arange(len(points))
-        (cq, circle), (pq, polygon) = self._split(*self._near(points, max_range))
+        (cq, circle), (pq, polygon) = self._split(query, obstacle)
         # Each point's deepest circle, deepest polygon and the bounds, in obstacle order.
         signed = np.full((len(points), 3), np.inf)
         surface = np.full((len(points), 3, 2), np.nan)
@@ -398,11 +434,48 @@ class Obstacles:
         angles = np.asarray(angles, dtype=float)
         ux = np.cos(angles)
         uy = np.sin(angles)
+        if bodies is not None:
+            bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
+        candidates = len(self._segments) + len(self.circles) + (0 if bodies is None else len(bodies))
+        if ux.size * candidates <= _DENSE_PAIRS:
+            nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index)
+        else:
+            nearest = self._cast_sparse(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
+        return np.where(nearest <= max_range, nearest, np.inf)
+
+    def _cast_dense(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index):
+        """cast_rays over every (candidate, ray) at once, with the sparse path's candidates (the
+        grid's box test, the walls' and discs' bounds; every other body, which the given body
+        pairs cover) and its arithmetic, so the minima are the same floats: for few rays a few
+        larger array operations cost less than many small ones. Rows are candidates and columns
+        rays, so every operation runs along contiguous rows."""
+        rays = ux.shape[1]
+        ox, oy = origins[:, 0, None], origins[:, 1, None]
+        along = rays, np.repeat(origins[:, 1], rays), ux.ravel(), uy.ravel()
+        meets = self._grid(max_range).meets(origins, max_range)
+        hits = [np.full(ux.size, np.inf)]
+        solid = self._solid
+        if meets[:, solid].any():
+            cx, cy, radius = self.circles[solid].T
+            hits.append(_disc_hits(ox, oy, *along, cx, cy, radius, max_range, meets[:, solid]))
+        if bodies is not None and len(bodies):
+            other = np.ones((len(origins), len(bodies)), dtype=bool)
+            if self_index is not None:
+                other[np.arange(len(origins)), self_index] = False
+            hits.append(_disc_hits(ox, oy, *along, bodies[:, 0], bodies[:, 1], body_radius, max_range, other))
+        candidate = np.hstack([meets[:, len(self.circles) + self.edge_polygon], self._walls_within(origins, max_range)])
+        used = np.flatnonzero(candidate.any(axis=0))
+        if len(used):
+            hidden_ox = _hidden(candidate[:, used], ox, rays)
+            hits.append(_ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
+        return (functools.reduce(np.minimum, hits) + 0.0).reshape(ux.shape)
+
+    def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
+        """cast_rays on the flat (origin, candidate) pairs the grids propose."""
         (cq, circle), (pq, polygon) = self._split(*self._near(origins, max_range))
         solid = self.circles[circle, 2] > 0.0
         owners, discs = [cq[solid]], [self.circles[circle[solid]]]
         if bodies is not None:
-            bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
             owner, body = _other_bodies(origins, bodies, max_range + body_radius, self_index, body_pairs)
             owners.append(owner)
             discs.append(np.column_stack([bodies[body], np.full(len(body), body_radius)]))
@@ -410,12 +483,11 @@ class Obstacles:
         owner, disc = _merged(owners, discs)
         circle_hits = _ray_circle_hits(origins, ux, uy, owner, disc, max_range)
         pair, edge, _ = self._edges_of(polygon)
-        wall_owner, wall = self._walls_near(origins, max_range)
-        owner, segment = _merged([pq[pair], wall_owner], [edge, wall])
-        segments = self._segments[segment]
-        entry = _ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], segments)
-        nearest = np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
-        return np.where(nearest <= max_range, nearest, np.inf)
+        wall_owner, wall = np.nonzero(self._walls_within(origins, max_range))
+        owner, segment = _merged([pq[pair], wall_owner], [edge, len(self.edges) + wall])
+        ends = self._segments[segment].T[:, :, None]
+        entry = _ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)
+        return np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
 
     def nearest_points(self, points, max_range: float):
         """Nearest surface point of each obstacle within max_range of each query point, flattened.

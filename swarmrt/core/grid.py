@@ -128,17 +128,26 @@ class CellLists:
         points are left to the caller's test, which costs no more.
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
-        reach = np.reshape(grown(reach, self.span), (-1, 1))  # one for all points, or one each
-        lo = points - reach
-        hi = points + reach
         if len(points) * self.count <= SMALL:  # test every pair at once
-            query, item = np.nonzero(_meets(self.boxes[None], lo[:, None], hi[:, None]))
+            query, item = np.nonzero(self.meets(points, reach))
             return query, item
+        lo, hi = self._query_boxes(points, reach)
         query, item = self._candidates(np.column_stack([lo, hi]))
         if self._points:
             return query, item
         meets = np.flatnonzero(_meets(self.boxes[item], lo[query], hi[query]))
         return query[meets], item[meets]
+
+    def meets(self, points, reach) -> np.ndarray:
+        """(N, M) whether item m's box comes within reach of point n along both axes: the test
+        `near` applies pair by pair, as one matrix (for a caller that works on all pairs)."""
+        lo, hi = self._query_boxes(np.asarray(points, dtype=float).reshape(-1, 2), reach)
+        return _meets(self.boxes[None], lo[:, None], hi[:, None])
+
+    def _query_boxes(self, points: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's query box [lo, hi], grown by the slack (reach: one for all, or one each)."""
+        grown_reach = np.reshape(grown(reach, self.span), (-1, 1))
+        return points - grown_reach, points + grown_reach
 
     def _candidates(self, queries: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(query, item) of the items filed in the cells each query box overlaps, or of every

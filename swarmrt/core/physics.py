@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarmrt.core import grid
 from swarmrt.core.geometry import Obstacles
 from swarmrt.core.grid import CellLists, canonical
 
@@ -50,7 +51,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
     """Advance every moving body one dt under its command (zero-order hold)."""
     dt = limits.dt
     pos, vel, theta, speed = state.pos.copy(), state.vel.copy(), state.theta.copy(), state.speed.copy()
-    m = moving
+    m: slice | np.ndarray = slice(None) if moving.all() else moving  # a view, not copies, when all move
     if limits.model == "double_integrator":
         accel = clip_norm(control[m], limits.max_accel)
         free_vel = vel[m] + accel * dt
@@ -62,7 +63,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
         pos[m] = pos[m] + vel[m] * dt + 0.5 * accel * dt * dt
         vel[m] = new_vel
         fast = np.hypot(new_vel[:, 0], new_vel[:, 1]) > 1e-9
-        idx = np.flatnonzero(m)[fast]
+        idx = np.flatnonzero(moving)[fast]
         theta[idx] = np.arctan2(vel[idx, 1], vel[idx, 0])
     elif limits.model == "differential_drive":
         _drive(pos, vel, theta, control, limits, m)
@@ -72,7 +73,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
         step = limits.max_accel * dt
         v = speed[m] + np.clip(wanted - speed[m], -step, step)
         phi = np.clip(control[m, 1], -limits.max_steer, limits.max_steer)
-        th = theta[m]
+        th = state.theta[m]  # the old headings: theta[m] is written below, and may be a view
         pos[m, 0] += v * np.cos(th) * np.cos(phi) * dt
         pos[m, 1] += v * np.sin(th) * np.cos(phi) * dt
         turned = th + v / limits.wheelbase * np.sin(phi) * dt
@@ -92,7 +93,7 @@ def wheel_limited(control: np.ndarray, max_speed: float, axle: float) -> tuple[n
     return v * scale, w * scale
 
 
-def _drive(pos, vel, theta, control, limits: BodyLimits, m: np.ndarray) -> None:
+def _drive(pos, vel, theta, control, limits: BodyLimits, m: slice | np.ndarray) -> None:
     """Differential drive, in place: the exact arc of constant (v, omega) over dt (a straight
     line where omega is ~0). Kinematic: the wheels reach the commanded speed within a tick."""
     v, w = wheel_limited(control[m], limits.max_speed, limits.axle)
@@ -125,7 +126,17 @@ class Neighbours:
 
     @staticmethod
     def of(pos: np.ndarray, reach: float) -> Neighbours:
-        """Found through a grid, so memory grows with the pairs, not N²."""
+        """Found through a grid, so memory grows with the pairs, not N²; for few bodies every
+        pair is tested at once (the grid's candidates are a superset of these, so the pairs and
+        floats are the same)."""
+        if len(pos) * len(pos) <= grid.SMALL:
+            dx = pos[:, 0, None] - pos[:, 0]
+            dy = pos[:, 1, None] - pos[:, 1]
+            d2 = dx * dx + dy * dy
+            within = d2 <= reach * reach
+            np.fill_diagonal(within, False)
+            i, j = np.nonzero(within)  # row by row: ascending (i, j)
+            return Neighbours(reach, i, j, d2[i, j])
         i, j = CellLists.of_points(pos, reach).near(pos, reach)
         dx = pos[i, 0] - pos[j, 0]
         dy = pos[i, 1] - pos[j, 1]

@@ -1,0 +1,115 @@
+"""The small-swarm paths change no result: every (ray, candidate) pair tested at once, every
+body pair tested at once, the early answer of a contact search with nothing near and the
+integration of a swarm whose bodies all move give the floats the general paths give.
+
+Each is forced off (geometry._DENSE_PAIRS = 0, grid.SMALL = 0) and on, and compared bit for
+bit; the ray casts also with the scalar reference.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import scalar_reference as ref
+from hypothesis import given
+from hypothesis import strategies as st
+from test_broad_phase import EXAMPLES, coordinate, reaches, worlds
+
+from swarmrt.config.world import load_world
+from swarmrt.core import geometry, grid
+from swarmrt.core.messages import Cmd, encode
+from swarmrt.core.physics import BodyLimits, BodyState, integrate
+from swarmrt.core.sensing import ring_bearings
+from swarmrt.core.world_model import WorldModel
+
+
+@contextlib.contextmanager
+def general_paths():
+    """Run with the small-swarm paths off: ray casts and neighbour searches through the grid."""
+    saved = geometry._DENSE_PAIRS, grid.SMALL
+    geometry._DENSE_PAIRS, grid.SMALL = 0, 0
+    try:
+        yield
+    finally:
+        geometry._DENSE_PAIRS, grid.SMALL = saved
+
+
+def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+@EXAMPLES
+@given(worlds(), reaches, coordinate(0.0, 0.5), st.integers(1, 8), st.booleans())
+def test_dense_ray_casts_equal_the_sparse_ones_and_the_reference(world, max_range, body_radius, rays, own):
+    obstacles, pos, headings = world
+    angles = headings[:, None] + ring_bearings(rays)
+    self_index = np.arange(len(pos)) if own else None
+    dense_bodies = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, self_index)
+    dense_alone = obstacles.cast_rays(pos, angles, max_range)
+    with general_paths():
+        sparse_bodies = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, self_index)
+        sparse_alone = obstacles.cast_rays(pos, angles, max_range)
+    assert same_bits(dense_bodies, sparse_bodies)
+    assert same_bits(dense_alone, sparse_alone)
+    ux, uy = np.cos(angles), np.sin(angles)
+    expected = [
+        [ref.cast_ray(obstacles, *pos[n], ux[n, r], uy[n, r], max_range) for r in range(rays)] for n in range(len(pos))
+    ]
+    np.testing.assert_array_equal(dense_alone, np.array(expected).reshape(len(pos), rays))
+
+
+@EXAMPLES
+@given(worlds(), coordinate(0.0, 0.3))
+def test_contact_search_with_nothing_near_answers_as_the_full_search(world, max_range):
+    obstacles, pos, _ = world
+    distance, closest = obstacles.surface_distance(pos, max_range)
+    for n, p in enumerate(pos.tolist()):
+        d, at = ref.surface_distance(obstacles, *p, max_range)
+        assert same_bits(distance[n : n + 1], np.array([d]))
+        assert same_bits(closest[n], np.array(at, dtype=float))
+
+
+MODELS = ("double_integrator", "differential_drive", "car")
+
+
+@EXAMPLES
+@given(st.sampled_from(MODELS), st.integers(1, 12), st.integers(0, 2**32 - 1))
+def test_integrating_some_bodies_moves_each_as_integrating_all_does(model, n, seed):
+    rng = np.random.default_rng(seed)
+    state = BodyState(rng.uniform(0, 5, (n, 2)), rng.normal(0, 1, (n, 2)), rng.uniform(-3, 3, n), rng.normal(0, 1, n))
+    control = rng.normal(0, 2, (n, 2))
+    limits = BodyLimits(model, 0.1, 1.0, 3.0, 0.3, 0.6, 0.05)
+    every = integrate(state, control, limits, np.ones(n, dtype=bool))
+    some = rng.random(n) < 0.5
+    part = integrate(state, control, limits, some)
+    for name in ("pos", "vel", "theta", "speed"):
+        moved, kept, old = getattr(every, name), getattr(part, name), getattr(state, name)
+        assert same_bits(kept[some], moved[some])
+        assert same_bits(kept[~some], old[~some])
+
+
+WORLDS = Path(__file__).resolve().parent.parent / "worlds"
+
+
+def world_hash(world_file: str, agents: int, ticks: int) -> str:
+    model = WorldModel(load_world(WORLDS / world_file, agents=agents))
+    h = hashlib.sha256()
+    rng = np.random.default_rng(1)
+    for _ in range(ticks):
+        for sense in model.senses():
+            h.update(encode(sense))
+        for i in range(agents):
+            model.command(Cmd(model.tick, i, rng.normal(0, 2, 2).tolist()))
+        h.update(encode(model.truth()))
+        model.step()
+    return h.hexdigest()
+
+
+def test_a_small_swarm_senses_and_moves_as_through_the_general_paths():
+    for world_file, agents in (("corridor.toml", 8), ("robots/kilobot.toml", 6)):
+        fast = world_hash(world_file, agents, 40)
+        with general_paths():
+            assert world_hash(world_file, agents, 40) == fast
