@@ -2,7 +2,7 @@
 body pair tested at once, the early answer of a contact search with nothing near and the
 integration of a swarm whose bodies all move give the floats the general paths give.
 
-Each is forced off (geometry._DENSE_PAIRS = 0, grid.SMALL = 0) and on, and compared bit for
+Each is forced off (geometry._DENSE_PAIRS, physics.DENSE_PAIRS and grid.SMALL = 0) and on, and compared bit for
 bit; the ray casts also with the scalar reference.
 """
 
@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from test_broad_phase import EXAMPLES, coordinate, reaches, worlds
 
 from swarmrt.config.world import load_world
-from swarmrt.core import geometry, grid
+from swarmrt.core import geometry, grid, physics
 from swarmrt.core.messages import Cmd, encode
 from swarmrt.core.physics import BodyLimits, BodyState, integrate
 from swarmrt.core.sensing import ring_bearings
@@ -29,12 +29,12 @@ from swarmrt.core.world_model import WorldModel
 @contextlib.contextmanager
 def general_paths():
     """Run with the small-swarm paths off: ray casts and neighbour searches through the grid."""
-    saved = geometry._DENSE_PAIRS, grid.SMALL
-    geometry._DENSE_PAIRS, grid.SMALL = 0, 0
+    saved = geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL
+    geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL = 0, 0, 0
     try:
         yield
     finally:
-        geometry._DENSE_PAIRS, grid.SMALL = saved
+        geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL = saved
 
 
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
@@ -59,6 +59,13 @@ def test_dense_ray_casts_equal_the_sparse_ones_and_the_reference(world, max_rang
         [ref.cast_ray(obstacles, *pos[n], ux[n, r], uy[n, r], max_range) for r in range(rays)] for n in range(len(pos))
     ]
     np.testing.assert_array_equal(dense_alone, np.array(expected).reshape(len(pos), rays))
+
+
+def test_a_dense_ray_cast_with_nothing_in_reach_misses_on_every_ray():
+    obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
+    pos = np.array([[5.0, 5.0], [9.0, 5.0]])
+    hits = obstacles.cast_rays(pos, np.zeros((2, 3)), 1.0, pos, 0.1, np.arange(2))
+    assert hits.shape == (2, 3) and np.isinf(hits).all()
 
 
 @EXAMPLES

@@ -19,8 +19,9 @@ from swarmrt.core.grid import CellLists, canonical, grown, ragged
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
 _GRID_CELLS = 256  # an obstacle grid's cells are at least 1/256 of the bounds' longer side
 _GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
-_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # the bounds walls' inward directions along their axes
-_DENSE_PAIRS = 4096  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
+_WALL_AXES = np.array([0, 1, 0, 1])  # the axis each bounds wall (left, bottom, right, top) is across
+_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # and its inward direction along it
+_DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
 
 
 def wrap_angle(angles):
@@ -120,15 +121,20 @@ def _hidden(candidate, ox, rays: int) -> np.ndarray:
     return np.where(candidate, ox, np.nan).T.repeat(rays, axis=1)
 
 
-def _disc_hits(ox, oy, rays: int, ray_oy, ux, uy, cx, cy, radius, max_range: float, candidate):
-    """(N * rays,) nearest entry into the discs (K,) that `candidate` (N, K) allows and that are
-    in reach, of the rays (flat, `rays` per origin (N, 1)), every pair at once; inf if none."""
-    candidate = candidate & _disc_in_reach(cx - ox, cy - oy, radius, max_range)
-    used = np.flatnonzero(candidate.any(axis=0))
+def _disc_hits(ox, oy, rays: int, ray_oy, ux, uy, cx, cy, radius, max_range: float, candidate=None, own=None):
+    """(N * rays,) nearest entry into the discs (K,) in reach that `candidate` (N, K) allows
+    (all if None) but origin n's own disc own[n], of the rays (flat, `rays` per origin (N, 1)),
+    every pair at once; inf if none."""
+    near = _disc_in_reach(cx - ox, cy - oy, radius, max_range)
+    if candidate is not None:
+        near &= candidate
+    if own is not None:
+        near[np.arange(len(near)), own] = False
+    used = np.flatnonzero(near.any(axis=0))
     if not len(used):
         return np.inf
     radius = radius[used, None] if np.ndim(radius) else radius
-    hidden_ox = _hidden(candidate[:, used], ox, rays)
+    hidden_ox = _hidden(near[:, used], ox, rays)
     return _ray_circle_entry(hidden_ox, ray_oy, ux, uy, cx[used, None], cy[used, None], radius).min(axis=0)
 
 
@@ -224,6 +230,7 @@ class Obstacles:
     _first_edge: np.ndarray = field(init=False, repr=False)  # (P + 1,) polygon p: [first[p], first[p+1])
     _boxes: np.ndarray = field(init=False, repr=False)  # (C + P, 4) bounding boxes, for the grid
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
+    _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
     _grids: dict = field(init=False, repr=False)  # grid cell size -> CellLists of _boxes
     _span: float = field(init=False, repr=False)  # the bounds' longer side
     _cell_floor: float = field(init=False, repr=False)  # the smallest cell (and first reach) used
@@ -266,6 +273,7 @@ class Obstacles:
             "_first_edge": np.searchsorted(self.edge_polygon, np.arange(len(self.polygons) + 1)),
             "_boxes": np.vstack(boxes),
             "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
+            "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
             "_span": max(xmax - xmin, ymax - ymin),
             "_cell_floor": max(xmax - xmin, ymax - ymin) / _GRID_CELLS,
@@ -339,7 +347,7 @@ class Obstacles:
     def _wall_gaps(self, points) -> np.ndarray:
         """(N, 4) distance of each point from each bounds wall's line (left, bottom, right, top),
         negative on the outer side."""
-        return (points[:, [0, 1, 0, 1]] - self.bounds) * _INWARD
+        return (points[:, _WALL_AXES] - self.bounds) * _INWARD
 
     def _walls_within(self, points, reach: float) -> np.ndarray:
         """(N, 4) whether each bounds wall's line lies within reach of each point."""
@@ -453,22 +461,19 @@ class Obstacles:
         ox, oy = origins[:, 0, None], origins[:, 1, None]
         along = rays, np.repeat(origins[:, 1], rays), ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
-        hits = [np.full(ux.size, np.inf)]
+        hits = []
         solid = self._solid
         if meets[:, solid].any():
             cx, cy, radius = self.circles[solid].T
             hits.append(_disc_hits(ox, oy, *along, cx, cy, radius, max_range, meets[:, solid]))
         if bodies is not None and len(bodies):
-            other = np.ones((len(origins), len(bodies)), dtype=bool)
-            if self_index is not None:
-                other[np.arange(len(origins)), self_index] = False
-            hits.append(_disc_hits(ox, oy, *along, bodies[:, 0], bodies[:, 1], body_radius, max_range, other))
-        candidate = np.hstack([meets[:, len(self.circles) + self.edge_polygon], self._walls_within(origins, max_range)])
+            hits.append(_disc_hits(ox, oy, *along, bodies[:, 0], bodies[:, 1], body_radius, max_range, own=self_index))
+        candidate = np.hstack([meets[:, self._edge_box], self._walls_within(origins, max_range)])
         used = np.flatnonzero(candidate.any(axis=0))
         if len(used):
             hidden_ox = _hidden(candidate[:, used], ox, rays)
             hits.append(_ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
-        return (functools.reduce(np.minimum, hits) + 0.0).reshape(ux.shape)
+        return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
 
     def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """cast_rays on the flat (origin, candidate) pairs the grids propose."""

@@ -11,11 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarmrt.core import grid
 from swarmrt.core.geometry import Obstacles
 from swarmrt.core.grid import CellLists, canonical
 
 CONTACT_SLOP = 1e-9  # overlaps smaller than this are rounding, not contact
+DENSE_PAIRS = 1 << 14  # up to this many body pairs, a neighbour search tests them all at once
 
 
 @dataclass(frozen=True)
@@ -129,7 +129,7 @@ class Neighbours:
         """Found through a grid, so memory grows with the pairs, not N²; for few bodies every
         pair is tested at once (the grid's candidates are a superset of these, so the pairs and
         floats are the same)."""
-        if len(pos) * len(pos) <= grid.SMALL:
+        if len(pos) * len(pos) <= DENSE_PAIRS:
             dx = pos[:, 0, None] - pos[:, 0]
             dy = pos[:, 1, None] - pos[:, 1]
             d2 = dx * dx + dy * dy

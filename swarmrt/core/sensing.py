@@ -10,6 +10,7 @@ state always yields the same readings and a noiseless world consumes no randomne
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass
@@ -67,11 +68,35 @@ class SensorSpec:
 
     def bearings(self) -> np.ndarray:
         """The IR rays' bearings from the heading, in (-pi, pi] (read-only, computed once)."""
-        cached = self.__dict__.get("_bearings")
+        return self._once(
+            "_bearings",
+            lambda: wrap_angle(np.asarray(self.angles, dtype=float)) if self.angles else ring_bearings(self.count),
+        )
+
+    def sonar_bearings(self) -> np.ndarray:
+        """The ultrasonic sensors' bearings from the heading, in (-pi, pi] (read-only, computed once)."""
+        return self._once("_sonar_bearings", lambda: wrap_angle(np.asarray(self.ultrasonic, dtype=float)))
+
+    def ring_layout(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """For n agents, every ir_ring reading's bearing (IR rays, then ultrasonic sensors, agent
+        by agent) and where each agent's begin (read-only, kept for the last n asked)."""
+        cached = self.__dict__.get("_ring_layout")
+        if cached is None or cached[0] != n:
+            bearings = np.concatenate([self.bearings(), self.sonar_bearings()]) if self.ultrasonic else self.bearings()
+            tiled, starts = np.tile(bearings, n), np.arange(n + 1) * len(bearings)
+            tiled.setflags(write=False)
+            starts.setflags(write=False)
+            cached = (n, tiled, starts)
+            object.__setattr__(self, "_ring_layout", cached)
+        return cached[1], cached[2]
+
+    def _once(self, name: str, make) -> np.ndarray:
+        """A derived array of this (frozen) spec, made on first use and kept read-only."""
+        cached = self.__dict__.get(name)
         if cached is None:
-            cached = wrap_angle(np.asarray(self.angles, dtype=float)) if self.angles else ring_bearings(self.count)
+            cached = make()
             cached.setflags(write=False)
-            object.__setattr__(self, "_bearings", cached)
+            object.__setattr__(self, name, cached)
         return cached
 
 
@@ -90,6 +115,7 @@ class Readings:
     ranges: np.ndarray  # (K,)
     bearings: np.ndarray  # (K,)
     starts: np.ndarray  # (N + 1,)
+    width: int = 0  # if > 0, every agent has this many returns (starts = arange(N + 1) * width)
 
     def __len__(self) -> int:
         return len(self.starts) - 1
@@ -106,9 +132,8 @@ class Readings:
     def lists(self) -> tuple[list[list[float]], list[list[float]]]:
         """Every agent's ranges and bearings as lists of floats, converted in one pass (one
         reshape when every agent has as many returns, as an IR ring does)."""
-        n = len(self)
-        width = len(self.ranges) // n if n else 0
-        if n and np.array_equal(self.starts, np.arange(n + 1) * width):
+        n, width = len(self), self.width
+        if width:
             return self.ranges.reshape(n, width).tolist(), self.bearings.reshape(n, width).tolist()
         bounds = self.starts.tolist()
         spans = list(itertools.pairwise(bounds))
@@ -134,18 +159,19 @@ def sense_all(
     return _sense_range_bearing(spec, obstacles, positions, headings, rng, pairs)
 
 
+@functools.lru_cache(maxsize=16)
 def cone_offsets(cone: float) -> np.ndarray:
-    """The rays that sample a cone of full width `cone`, as offsets from its axis."""
-    if cone <= 0.0:
-        return np.zeros(1)
-    return np.linspace(-0.5 * cone, 0.5 * cone, 1 + math.ceil(cone / CONE_STEP))
+    """The rays that sample a cone of full width `cone`, as offsets from its axis (read-only)."""
+    offsets = np.zeros(1) if cone <= 0.0 else np.linspace(-0.5 * cone, 0.5 * cone, 1 + math.ceil(cone / CONE_STEP))
+    offsets.setflags(write=False)
+    return offsets
 
 
 def _cast_cones(spec, obstacles, positions, headings, bearings, cone, reach, pairs) -> np.ndarray:
     """(N, S): per agent and sensor, the nearest return within the sensor's cone, from the surface."""
     offsets = cone_offsets(cone)
     rays = bearings if len(offsets) == 1 else (bearings[:, None] + offsets).ravel()
-    hits = obstacles.cast_rays(
+    nearest = obstacles.cast_rays(
         positions,
         headings[:, None] + rays,
         reach + spec.body_radius,
@@ -154,22 +180,22 @@ def _cast_cones(spec, obstacles, positions, headings, bearings, cone, reach, pai
         self_index=np.arange(len(positions)),
         body_pairs=pairs,
     )
-    nearest = hits.reshape(len(positions), len(bearings), len(offsets)).min(axis=2)
+    if len(offsets) > 1:
+        nearest = nearest.reshape(len(positions), len(bearings), len(offsets)).min(axis=2)
     return np.maximum(nearest - spec.body_radius, 0.0)
 
 
 def _sense_ir_ring(spec, obstacles, positions, headings, rng, pairs):
-    bearings = spec.bearings()
-    ranges = _cast_cones(spec, obstacles, positions, headings, bearings, spec.cone, spec.range, pairs)
+    ranges = _cast_cones(spec, obstacles, positions, headings, spec.bearings(), spec.cone, spec.range, pairs)
     if spec.ultrasonic:
-        sonar = wrap_angle(np.asarray(spec.ultrasonic, dtype=float))
+        sonar = spec.sonar_bearings()
         echoes = _cast_cones(
             spec, obstacles, positions, headings, sonar, spec.ultrasonic_cone, spec.ultrasonic_range, pairs
         )
-        ranges, bearings = np.concatenate([ranges, echoes], axis=1), np.concatenate([bearings, sonar])
+        ranges = np.concatenate([ranges, echoes], axis=1)
     ranges = _corrupt(ranges, spec, rng)
-    n = len(positions)
-    return Readings(ranges.ravel(), np.tile(bearings, n), np.arange(n + 1) * len(bearings))
+    bearings, starts = spec.ring_layout(len(positions))
+    return Readings(ranges.ravel(), bearings, starts, ranges.shape[1])
 
 
 def _sense_range_bearing(spec, obstacles, positions, headings, rng, pairs):

@@ -64,7 +64,8 @@ class WorldModel:
         self.contact_obstacle: list[int] = []
         self.roles = [cfg.role_of(i) for i in range(self.n)]
         # One neighbour search per tick serves the radio, the sensors and the contacts.
-        self.reach = max(cfg.comms.range, self.sensor.body_reach(), 2 * a.radius)
+        self.body_reach = self.sensor.body_reach()
+        self.reach = max(cfg.comms.range, self.body_reach, 2 * a.radius)
         self._near: tuple[np.ndarray, Neighbours] | None = None  # (the positions, their Neighbours)
 
     @property
@@ -104,7 +105,7 @@ class WorldModel:
         """Every live agent's sense message for this tick, built column by column: one list
         per field in C (tolist), then one constructor call per agent."""
         st = self.state
-        bodies = self.neighbours().within(self.sensor.body_reach(), inclusive=True)
+        bodies = self.neighbours().within(self.body_reach, inclusive=True)
         ranges, bearings = sense_all(self.sensor, self.obstacles, st.pos, st.theta, self.rng, bodies).lists()
         x, y = st.pos.T.tolist()
         vx, vy = st.vel.T.tolist()
