@@ -79,53 +79,51 @@ def point_in_polygon(points, polygon) -> np.ndarray:
     return np.logical_xor.reduce(crossings, axis=1)
 
 
-def _ray_circle_entry(ox, oy, ux, uy, cx, cy, radius):
-    """Distance along unit rays to where they enter circles; inf if missed or the origin is inside."""
-    mx = ox - cx
-    my = oy - cy
+def _ray_circle_entry(mx, my, ux, uy, clearance):
+    """Distance along unit rays to where they enter circles, from origins offset (mx, my) from
+    the centres, clearance = mx² + my² - radius²; inf if missed or the origin is inside (or the
+    clearance is nan)."""
     along = mx * ux + my * uy
-    discriminant = along * along - (mx * mx + my * my - radius * radius)
+    discriminant = along * along - clearance
     entry = -along - np.sqrt(np.maximum(discriminant, 0.0))
     return np.where((discriminant >= 0.0) & (entry >= 0.0), entry, np.inf)
 
 
-def _disc_in_reach(dx, dy, radius, max_range: float):
-    """Whether a disc whose centre is (dx, dy) from a ray's origin can be hit within max_range:
-    not if that centre is farther than max_range + radius (with the grid's slack). One test
-    per disc spares the work per ray."""
+def _disc_in_reach(centre_sq, radius, max_range: float):
+    """Whether a disc whose centre is sqrt(centre_sq) from a ray's origin can be hit within
+    max_range: not if that centre is farther than max_range + radius (with the grid's slack).
+    One test per disc spares the work per ray."""
     reach = grown(max_range + radius, 0.0)
-    return dx * dx + dy * dy <= reach * reach
+    return centre_sq <= reach * reach
 
 
 def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
     """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner)."""
     dx = discs[:, 0] - origins[owner, 0]
     dy = discs[:, 1] - origins[owner, 1]
-    near = np.flatnonzero(_disc_in_reach(dx, dy, discs[:, 2], max_range))
+    near = np.flatnonzero(_disc_in_reach(dx * dx + dy * dy, discs[:, 2], max_range))
     owner, discs = owner[near], discs[near]
-    entry = _ray_circle_entry(
-        origins[owner, 0, None],
-        origins[owner, 1, None],
-        ux[owner],
-        uy[owner],
-        discs[:, 0, None],
-        discs[:, 1, None],
-        discs[:, 2, None],
-    )
+    mx = origins[owner, 0, None] - discs[:, 0, None]
+    my = origins[owner, 1, None] - discs[:, 1, None]
+    radius = discs[:, 2, None]
+    entry = _ray_circle_entry(mx, my, ux[owner], uy[owner], mx * mx + my * my - radius * radius)
     return _min_per_owner(owner, entry, ux.shape)
 
 
-def _hidden(candidate, ox, rays: int) -> np.ndarray:
-    """(K, N * rays): each origin's x per candidate (rows) and ray (columns), nan where the pair
-    is no candidate: nan fails every hit test, so that pair misses."""
-    return np.where(candidate, ox, np.nan).T.repeat(rays, axis=1)
+def _hidden(candidate, values, rays: int) -> np.ndarray:
+    """(K, N * rays): values per origin (N, 1) or per pair (N, K), laid out by candidate (rows)
+    and ray (columns), nan where the pair is no candidate: nan fails every hit test."""
+    return np.where(candidate, values, np.nan).T.repeat(rays, axis=1)
 
 
-def _disc_hits(ox, oy, rays: int, ray_oy, ux, uy, cx, cy, radius, max_range: float, candidate=None, own=None):
-    """(N * rays,) nearest entry into the discs (K,) in reach that `candidate` (N, K) allows
-    (all if None) but origin n's own disc own[n], of the rays (flat, `rays` per origin (N, 1)),
-    every pair at once; inf if none."""
-    near = _disc_in_reach(cx - ox, cy - oy, radius, max_range)
+def _disc_hits(ox, oy, ray_ox, ray_oy, ux, uy, cx, cy, radius, candidate, own, max_range: float):
+    """(N * R,) nearest entry into the discs (K,) in reach that `candidate` (N, K) allows (all if
+    None) but origin n's own disc own[n], of the rays (flat, R per origin (N, 1), each from
+    (ray_ox, ray_oy)), every pair at once; inf if none."""
+    dx = cx - ox
+    dy = cy - oy
+    centre_sq = dx * dx + dy * dy  # as mx² + my²: dx = -mx exactly
+    near = _disc_in_reach(centre_sq, radius, max_range)
     if candidate is not None:
         near &= candidate
     if own is not None:
@@ -133,9 +131,9 @@ def _disc_hits(ox, oy, rays: int, ray_oy, ux, uy, cx, cy, radius, max_range: flo
     used = np.flatnonzero(near.any(axis=0))
     if not len(used):
         return np.inf
-    radius = radius[used, None] if np.ndim(radius) else radius
-    hidden_ox = _hidden(near[:, used], ox, rays)
-    return _ray_circle_entry(hidden_ox, ray_oy, ux, uy, cx[used, None], cy[used, None], radius).min(axis=0)
+    radius = radius[used] if np.ndim(radius) else radius
+    clearance = _hidden(near[:, used], centre_sq[:, used] - radius * radius, len(ray_ox) // len(ox))
+    return _ray_circle_entry(ray_ox - cx[used, None], ray_oy - cy[used, None], ux, uy, clearance).min(axis=0)
 
 
 def _ray_segment_entry(ox, oy, ux, uy, ax, ay, bx, by):
@@ -459,21 +457,39 @@ class Obstacles:
         rays, so every operation runs along contiguous rows."""
         rays = ux.shape[1]
         ox, oy = origins[:, 0, None], origins[:, 1, None]
-        along = rays, np.repeat(origins[:, 1], rays), ux.ravel(), uy.ravel()
+        ray_oy = np.repeat(origins[:, 1], rays)
+        along = np.repeat(origins[:, 0], rays), ray_oy, ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
         hits = []
-        solid = self._solid
-        if meets[:, solid].any():
-            cx, cy, radius = self.circles[solid].T
-            hits.append(_disc_hits(ox, oy, *along, cx, cy, radius, max_range, meets[:, solid]))
-        if bodies is not None and len(bodies):
-            hits.append(_disc_hits(ox, oy, *along, bodies[:, 0], bodies[:, 1], body_radius, max_range, own=self_index))
+        discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index)
+        if discs is not None:
+            cx, cy, radius, candidate, own = discs
+            hits.append(_disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
         candidate = np.hstack([meets[:, self._edge_box], self._walls_within(origins, max_range)])
         used = np.flatnonzero(candidate.any(axis=0))
         if len(used):
             hidden_ox = _hidden(candidate[:, used], ox, rays)
             hits.append(_ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
         return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
+
+    def _dense_discs(self, circles, bodies, body_radius: float, self_index):
+        """What a dense cast tests for discs, in one pass: the solid circles any origin may hit
+        (`circles` (N, C): their box test), then the bodies; as (cx, cy, radius, candidate (N, K)
+        or None for all, each origin's own disc or None), or None if there are none."""
+        cx, cy, radius = self.circles[self._solid].T
+        some = circles.any()
+        if bodies is None or not len(bodies):
+            return (cx, cy, radius, circles, None) if some else None
+        if not some:
+            return bodies[:, 0], bodies[:, 1], body_radius, None, self_index
+        own = None if self_index is None else np.asarray(self_index) + len(cx)
+        return (
+            np.concatenate([cx, bodies[:, 0]]),
+            np.concatenate([cy, bodies[:, 1]]),
+            np.concatenate([radius, np.full(len(bodies), body_radius)]),
+            np.hstack([circles, np.ones((len(circles), len(bodies)), dtype=bool)]),
+            own,
+        )
 
     def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """cast_rays on the flat (origin, candidate) pairs the grids propose."""
