@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmrt.core import grid
+from swarmrt.core import grid, rays
 from swarmrt.core.grid import CellLists, canonical, grown, ragged
 
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
@@ -79,76 +79,17 @@ def point_in_polygon(points, polygon) -> np.ndarray:
     return np.logical_xor.reduce(crossings, axis=1)
 
 
-def _ray_circle_entry(mx, my, ux, uy, clearance):
-    """Distance along unit rays to where they enter circles, from origins offset (mx, my) from
-    the centres, clearance = mx² + my² - radius²; inf if missed or the origin is inside (or the
-    clearance is nan)."""
-    along = mx * ux + my * uy
-    discriminant = along * along - clearance
-    entry = -along - np.sqrt(np.maximum(discriminant, 0.0))
-    return np.where((discriminant >= 0.0) & (entry >= 0.0), entry, np.inf)
-
-
-def _disc_in_reach(centre_sq, radius, max_range: float):
-    """Whether a disc whose centre is sqrt(centre_sq) from a ray's origin can be hit within
-    max_range: not if that centre is farther than max_range + radius (with the grid's slack).
-    One test per disc spares the work per ray."""
-    reach = grown(max_range + radius, 0.0)
-    return centre_sq <= reach * reach
-
-
 def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
     """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner)."""
     dx = discs[:, 0] - origins[owner, 0]
     dy = discs[:, 1] - origins[owner, 1]
-    near = np.flatnonzero(_disc_in_reach(dx * dx + dy * dy, discs[:, 2], max_range))
+    near = np.flatnonzero(rays.disc_in_reach(dx * dx + dy * dy, discs[:, 2], max_range))
     owner, discs = owner[near], discs[near]
     mx = origins[owner, 0, None] - discs[:, 0, None]
     my = origins[owner, 1, None] - discs[:, 1, None]
     radius = discs[:, 2, None]
-    entry = _ray_circle_entry(mx, my, ux[owner], uy[owner], mx * mx + my * my - radius * radius)
+    entry = rays.ray_circle_entry(mx, my, ux[owner], uy[owner], mx * mx + my * my - radius * radius)
     return _min_per_owner(owner, entry, ux.shape)
-
-
-def _hidden(candidate, values, rays: int) -> np.ndarray:
-    """(K, N * rays): values per origin (N, 1) or per pair (N, K), laid out by candidate (rows)
-    and ray (columns), nan where the pair is no candidate: nan fails every hit test."""
-    return np.where(candidate, values, np.nan).T.repeat(rays, axis=1)
-
-
-def _disc_hits(ox, oy, ray_ox, ray_oy, ux, uy, cx, cy, radius, candidate, own, max_range: float):
-    """(N * R,) nearest entry into the discs (K,) in reach that `candidate` (N, K) allows (all if
-    None) but origin n's own disc own[n], of the rays (flat, R per origin (N, 1), each from
-    (ray_ox, ray_oy)), every pair at once; inf if none."""
-    dx = cx - ox
-    dy = cy - oy
-    centre_sq = dx * dx + dy * dy  # as mx² + my²: dx = -mx exactly
-    near = _disc_in_reach(centre_sq, radius, max_range)
-    if candidate is not None:
-        near &= candidate
-    if own is not None:
-        near[np.arange(len(near)), own] = False
-    used = np.flatnonzero(near.any(axis=0))
-    if not len(used):
-        return np.inf
-    radius = radius[used] if np.ndim(radius) else radius
-    clearance = _hidden(near[:, used], centre_sq[:, used] - radius * radius, len(ray_ox) // len(ox))
-    return _ray_circle_entry(ray_ox - cx[used, None], ray_oy - cy[used, None], ux, uy, clearance).min(axis=0)
-
-
-def _ray_segment_entry(ox, oy, ux, uy, ax, ay, bx, by):
-    """Distance along unit rays from origins to segments a→b, elementwise; inf if missed."""
-    ex = bx - ax
-    ey = by - ay
-    wx = ax - ox
-    wy = ay - oy
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # Rays parallel to a segment divide by zero (or nearly: overflow); inf/nan fail the tests below.
-        cross = ux * ey - uy * ex
-        along_ray = (wx * ey - wy * ex) / cross
-        along_segment = (wx * uy - wy * ux) / cross
-        hit = (along_ray >= 0.0) & (along_segment >= 0.0) & (along_segment <= 1.0)
-    return np.where(hit, along_ray, np.inf)
 
 
 def _runs(group: np.ndarray) -> np.ndarray:
@@ -455,21 +396,21 @@ class Obstacles:
         pairs cover) and its arithmetic, so the minima are the same floats: for few rays a few
         larger array operations cost less than many small ones. Rows are candidates and columns
         rays, so every operation runs along contiguous rows."""
-        rays = ux.shape[1]
+        per_origin = ux.shape[1]
         ox, oy = origins[:, 0, None], origins[:, 1, None]
-        ray_oy = np.repeat(origins[:, 1], rays)
-        along = np.repeat(origins[:, 0], rays), ray_oy, ux.ravel(), uy.ravel()
+        ray_oy = np.repeat(origins[:, 1], per_origin)
+        along = np.repeat(origins[:, 0], per_origin), ray_oy, ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
         hits = []
         discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index)
         if discs is not None:
             cx, cy, radius, candidate, own = discs
-            hits.append(_disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
+            hits.append(rays.disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
         candidate = np.hstack([meets[:, self._edge_box], self._walls_within(origins, max_range)])
         used = np.flatnonzero(candidate.any(axis=0))
         if len(used):
-            hidden_ox = _hidden(candidate[:, used], ox, rays)
-            hits.append(_ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
+            hidden_ox = rays.hidden(candidate[:, used], ox, per_origin)
+            hits.append(rays.ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
         return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
 
     def _dense_discs(self, circles, bodies, body_radius: float, self_index):
@@ -507,7 +448,7 @@ class Obstacles:
         wall_owner, wall = np.nonzero(self._walls_within(origins, max_range))
         owner, segment = _merged([pq[pair], wall_owner], [edge, len(self.edges) + wall])
         ends = self._segments[segment].T[:, :, None]
-        entry = _ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)
+        entry = rays.ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)
         return np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
 
     def nearest_points(self, points, max_range: float):
