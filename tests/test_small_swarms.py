@@ -1,15 +1,16 @@
-"""The small-swarm paths change no result: every (ray, candidate) pair tested at once, every
-body pair tested at once, the early answer of a contact search with nothing near and the
+"""The small-swarm paths change no result: every (ray, candidate), (point, obstacle) and body
+pair tested at once, the early answer of a contact search with nothing near and the
 integration of a swarm whose bodies all move give the floats the general paths give.
 
-Each is forced off (geometry._DENSE_PAIRS, physics.DENSE_PAIRS and grid.SMALL = 0) and on, and compared bit for
-bit; the ray casts also with the scalar reference.
+Each is forced off (the dense thresholds and grid.SMALL at 0) and on, and compared bit for
+bit; the ray casts and surface distances also with the scalar reference.
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +30,12 @@ from swarmrt.core.world_model import WorldModel
 @contextlib.contextmanager
 def general_paths():
     """Run with the small-swarm paths off: ray casts and neighbour searches through the grid."""
-    saved = geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL
-    geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL = 0, 0, 0
+    saved = geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL
+    geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL = 0, 0, 0, 0
     try:
         yield
     finally:
-        geometry._DENSE_PAIRS, physics.DENSE_PAIRS, grid.SMALL = saved
+        geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL = saved
 
 
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
@@ -66,6 +67,20 @@ def test_a_dense_ray_cast_with_nothing_in_reach_misses_on_every_ray():
     pos = np.array([[5.0, 5.0], [9.0, 5.0]])
     hits = obstacles.cast_rays(pos, np.zeros((2, 3)), 1.0, pos, 0.1, np.arange(2))
     assert hits.shape == (2, 3) and np.isinf(hits).all()
+
+
+@EXAMPLES
+@given(worlds(), st.one_of(reaches, st.just(math.inf)))
+def test_dense_surface_distances_equal_the_sparse_ones_and_the_reference(world, max_range):
+    obstacles, pos, _ = world
+    distance, closest = obstacles.surface_distance(pos, max_range)
+    with general_paths():
+        sparse_distance, sparse_closest = obstacles.surface_distance(pos, max_range)
+    assert same_bits(distance, sparse_distance)
+    assert same_bits(closest, sparse_closest)
+    expected = [ref.surface_distance(obstacles, *p, max_range) for p in pos.tolist()]
+    np.testing.assert_array_equal(distance, [d for d, _ in expected])
+    np.testing.assert_array_equal(closest.reshape(-1, 2), ref.as_array([at for _, at in expected]))
 
 
 @EXAMPLES

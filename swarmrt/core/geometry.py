@@ -22,6 +22,7 @@ _GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
 _WALL_AXES = np.array([0, 1, 0, 1])  # the axis each bounds wall (left, bottom, right, top) is across
 _INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # and its inward direction along it
 _DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
+_DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
 
 
 def wrap_angle(angles):
@@ -143,6 +144,17 @@ def _fill_deepest(signed, surface, query, obstacle, value, at) -> None:
     surface[query[start]] = at[best]
 
 
+def _deepest(signed, surface, value, at, allowed) -> None:
+    """Per point (rows of value (N, K), surface points at = (x, y) alike), in place: the lowest
+    value among those `allowed` (None: all) and its surface point, the first winning ties."""
+    masked = value if allowed is None else np.where(allowed, value, np.inf)
+    best = np.arange(len(value)), masked.argmin(axis=1)
+    some = slice(None) if allowed is None else allowed.any(axis=1)
+    signed[some] = value[best][some]
+    surface[some, 0] = at[0][best][some]
+    surface[some, 1] = at[1][best][some]
+
+
 def _unit_or_x(dx, dy):
     """Unit vectors of (dx, dy), with +x where the vector is zero so coincident points stay defined."""
     norm = np.sqrt(dx * dx + dy * dy)
@@ -170,6 +182,9 @@ class Obstacles:
     _boxes: np.ndarray = field(init=False, repr=False)  # (C + P, 4) bounding boxes, for the grid
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
     _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
+    _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
+    _polygon_ends: tuple = field(init=False, repr=False)  # their ax, ay, bx, by, each (P, V)
+    _polygon_real: np.ndarray = field(init=False, repr=False)  # (P, V) False where padded
     _grids: dict = field(init=False, repr=False)  # grid cell size -> CellLists of _boxes
     _span: float = field(init=False, repr=False)  # the bounds' longer side
     _cell_floor: float = field(init=False, repr=False)  # the smallest cell (and first reach) used
@@ -219,6 +234,22 @@ class Obstacles:
         }
         for name, value in derived.items():
             object.__setattr__(self, name, value)
+        for name, value in self._polygon_table().items():
+            object.__setattr__(self, name, value)
+
+    def _polygon_table(self) -> dict:
+        """Every polygon's edges as a (P, V) table for the dense queries: a polygon with fewer
+        than V edges repeats its last, which `_polygon_real` leaves out of the inside test."""
+        first = self._first_edge if len(self.polygons) else np.zeros(1, dtype=np.int64)
+        counts = np.diff(first)
+        width = np.arange(counts.max() if len(counts) else 0)
+        edges = first[:-1, None] + np.minimum(width, counts[:, None] - 1)
+        ends = self._segments[edges] if edges.size else np.empty((0, 0, 4))
+        return {
+            "_polygon_edges": edges,
+            "_polygon_ends": tuple(np.ascontiguousarray(ends[..., k]) for k in range(4)),
+            "_polygon_real": width < counts[:, None],
+        }
 
     def _near(self, points, reach: float):
         """(query, obstacle) of the circles and polygons that can be within reach of each point or
@@ -328,22 +359,31 @@ class Obstacles:
 
     def _surface_within(self, points, max_range: float):
         """surface_distance looking only at the obstacles that can be within max_range."""
-        query, obstacle = self._near(points, max_range)
-        if not len(query) and (self._wall_gaps(points) > grown(max_range, self._span)).all():
+        dense = len(points) * (len(self.circles) + self._polygon_edges.size) <= _DENSE_SURFACE
+        if dense:  # the candidates as a matrix (None: all)
+            candidate = self._grid(max_range).meets(points, max_range) if np.isfinite(max_range) else None
+            nothing = candidate is not None and not candidate.any()
+        else:
+            query, obstacle = self._near(points, max_range)
+            nothing = not len(query)
+        if nothing and (self._wall_gaps(points) > grown(max_range, self._span)).all():
             # No obstacle can be within max_range and every point is inside the bounds, farther
             # than that from each wall's line: nothing is near.
             return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         rows = np.arange(len(points))
-        (cq, circle), (pq, polygon) = self._split(query, obstacle)
         # Each point's deepest circle, deepest polygon and the bounds, in obstacle order.
         signed = np.full((len(points), 3), np.inf)
         surface = np.full((len(points), 3, 2), np.nan)
-        if len(cq):  # no candidates, nothing to fill: the arrays are spared
-            _fill_deepest(signed[:, 0], surface[:, 0], cq, circle, *self._circle_surface(points[cq], circle))
-        if len(pq):
-            polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
-            polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
-            _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
+        if dense:
+            self._fill_dense(points, candidate, signed, surface)
+        else:
+            (cq, circle), (pq, polygon) = self._split(query, obstacle)
+            if len(cq):  # no candidates, nothing to fill: the arrays are spared
+                _fill_deepest(signed[:, 0], surface[:, 0], cq, circle, *self._circle_surface(points[cq], circle))
+            if len(pq):
+                polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
+                polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
+                _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
         wall_distance, wall_surface = self._wall_surface(points)
         wall = np.argmin(wall_distance, axis=1)
         bounds_distance = wall_distance[rows, wall]
@@ -353,6 +393,35 @@ class Obstacles:
         distance = signed[rows, kind]
         beyond = distance > max_range
         return np.where(beyond, np.inf, distance), np.where(beyond[:, None], np.nan, surface[rows, kind])
+
+    def _fill_dense(self, points, candidate, signed, surface) -> None:
+        """_surface_within's deepest circle and polygon of few points, every (point, obstacle) pair
+        at once (`candidate` (N, C + P), None for all, masks the sparse path's candidates), with its
+        arithmetic and tie rules (the first edge, the lowest-numbered obstacle): the same floats."""
+        px, py = points[:, 0, None], points[:, 1, None]
+        count = len(self.circles)
+        allowed = None if candidate is None else candidate[:, :count]
+        if count and (allowed is None or allowed.any()):
+            cx, cy, radius = self.circles.T
+            ux, uy, centre_distance = _unit_or_x(px - cx, py - cy)
+            at = cx + radius * ux, cy + radius * uy
+            _deepest(signed[:, 0], surface[:, 0], centre_distance - radius, at, allowed)
+        allowed = None if candidate is None else candidate[:, count:]
+        if self.polygons and (allowed is None or allowed.any()):
+            ax, ay, bx, by = self._polygon_ends  # (P, V): every polygon's edges
+            qx, qy = px[..., None], py[..., None]
+            cx, cy = _closest_on_segments(qx, qy, ax, ay, bx, by)
+            dx = qx - cx
+            dy = qy - cy
+            distance = np.sqrt(dx * dx + dy * dy)
+            n, polygons, width = distance.shape
+            # Each (point, polygon)'s nearest edge, flat; a repeated last edge never comes first.
+            pick = distance.reshape(-1, width).argmin(axis=1) + np.arange(0, n * polygons * width, width)
+            nearest_distance, nearest_x, nearest_y = (a.ravel()[pick].reshape(n, polygons) for a in (distance, cx, cy))
+            crossings = _crossings(qx, qy, ax, ay, bx, by) & self._polygon_real
+            inside = np.logical_xor.reduce(crossings, axis=2)
+            polygon_signed = np.where(inside, -nearest_distance, nearest_distance)
+            _deepest(signed[:, 1], surface[:, 1], polygon_signed, (nearest_x, nearest_y), allowed)
 
     def contains(self, points) -> np.ndarray:
         """(N,) True strictly inside a circle (radius > 0) or polygon, or outside the bounds."""
