@@ -385,11 +385,11 @@ class Obstacles:
                 polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
                 _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
         wall_distance, wall_surface = self._wall_surface(points)
-        wall = np.argmin(wall_distance, axis=1)
+        wall = wall_distance.argmin(axis=1)
         bounds_distance = wall_distance[rows, wall]
         signed[:, 2] = np.where(self._outside_bounds(points), -bounds_distance, bounds_distance)
         surface[:, 2] = wall_surface[rows, wall]
-        kind = np.argmin(signed, axis=1)
+        kind = signed.argmin(axis=1)
         distance = signed[rows, kind]
         beyond = distance > max_range
         return np.where(beyond, np.inf, distance), np.where(beyond[:, None], np.nan, surface[rows, kind])
@@ -467,15 +467,15 @@ class Obstacles:
         rays, so every operation runs along contiguous rows."""
         per_origin = ux.shape[1]
         ox, oy = origins[:, 0, None], origins[:, 1, None]
-        ray_oy = np.repeat(origins[:, 1], per_origin)
-        along = np.repeat(origins[:, 0], per_origin), ray_oy, ux.ravel(), uy.ravel()
+        ray_oy = origins[:, 1].repeat(per_origin)
+        along = origins[:, 0].repeat(per_origin), ray_oy, ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
         hits = []
         discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index)
         if discs is not None:
             cx, cy, radius, candidate, own = discs
             hits.append(rays.disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
-        candidate = np.hstack([meets[:, self._edge_box], self._walls_within(origins, max_range)])
+        candidate = np.concatenate([meets[:, self._edge_box], self._walls_within(origins, max_range)], axis=1)
         used = np.flatnonzero(candidate.any(axis=0))
         if len(used):
             hidden_ox = rays.hidden(candidate[:, used], ox, per_origin)
@@ -497,7 +497,7 @@ class Obstacles:
             np.concatenate([cx, bodies[:, 0]]),
             np.concatenate([cy, bodies[:, 1]]),
             np.concatenate([radius, np.full(len(bodies), body_radius)]),
-            np.hstack([circles, np.ones((len(circles), len(bodies)), dtype=bool)]),
+            np.concatenate([circles, np.ones((len(circles), len(bodies)), dtype=bool)], axis=1),
             own,
         )
 
@@ -514,7 +514,7 @@ class Obstacles:
         owner, disc = _merged(owners, discs)
         circle_hits = _ray_circle_hits(origins, ux, uy, owner, disc, max_range)
         pair, edge, _ = self._edges_of(polygon)
-        wall_owner, wall = np.nonzero(self._walls_within(origins, max_range))
+        wall_owner, wall = self._walls_within(origins, max_range).nonzero()
         owner, segment = _merged([pq[pair], wall_owner], [edge, len(self.edges) + wall])
         ends = self._segments[segment].T[:, :, None]
         entry = rays.ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)

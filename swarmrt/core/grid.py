@@ -129,7 +129,7 @@ class CellLists:
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         if len(points) * self.count <= SMALL:  # test every pair at once
-            query, item = np.nonzero(self.meets(points, reach))
+            query, item = self.meets(points, reach).nonzero()
             return query, item
         lo, hi = self._query_boxes(points, reach)
         query, item = self._candidates(np.column_stack([lo, hi]))

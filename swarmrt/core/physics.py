@@ -58,7 +58,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
         new_vel = clip_norm(free_vel, limits.max_speed)
         # Where max_speed binds, the acceleration actually applied is the one that reaches
         # new_vel; integrating the commanded one would move the body faster than max_speed.
-        limited = np.any(new_vel != free_vel, axis=1)
+        limited = (new_vel != free_vel).any(axis=1)
         accel = np.where(limited[:, None], (new_vel - vel[m]) / dt, accel)
         pos[m] = pos[m] + vel[m] * dt + 0.5 * accel * dt * dt
         vel[m] = new_vel
@@ -135,7 +135,7 @@ class Neighbours:
             d2 = dx * dx + dy * dy
             within = d2 <= reach * reach
             np.fill_diagonal(within, False)
-            i, j = np.nonzero(within)  # row by row: ascending (i, j)
+            i, j = within.nonzero()  # row by row: ascending (i, j)
             return Neighbours(reach, i, j, d2[i, j])
         i, j = CellLists.of_points(pos, reach).near(pos, reach)
         dx = pos[i, 0] - pos[j, 0]
@@ -153,7 +153,7 @@ class Neighbours:
         within = d2 <= distance * distance if inclusive else d2 < distance * distance
         if lower:
             within &= self.i < self.j
-        keep = np.flatnonzero(within)
+        keep = within.nonzero()[0]
         return self.i[keep], self.j[keep]
 
 
@@ -193,7 +193,7 @@ def resolve_contacts(
             np.add.at(vel, i, -normal * approach[:, None])
             np.add.at(vel, j, normal * approach[:, None])
         dist, closest = obstacles.surface_distance(pos, radius)
-        hit = np.flatnonzero(dist < radius - CONTACT_SLOP)
+        hit = (dist < radius - CONTACT_SLOP).nonzero()[0]
         if hit.size:
             moved = True
             obstacle_contacts.update(hit.tolist())

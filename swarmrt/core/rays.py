@@ -46,7 +46,7 @@ def disc_hits(ox, oy, ray_ox, ray_oy, ux, uy, cx, cy, radius, candidate, own, ma
         near &= candidate
     if own is not None:
         near[np.arange(len(near)), own] = False
-    used = np.flatnonzero(near.any(axis=0))
+    used = near.any(axis=0).nonzero()[0]
     if not len(used):
         return np.inf
     radius = radius[used] if np.ndim(radius) else radius
