@@ -3,6 +3,9 @@
 Every query is evaluated on flat (query, candidate) pairs: a uniform grid (core/grid.py)
 proposes the obstacles and bodies that can be within reach and the exact arithmetic here
 decides, so the cost grows with the neighbours found, not with N x obstacles or N².
+For a few agents, where each numpy call's fixed cost outweighs its work, ray casts and surface
+distances take every (query, candidate) pair at once instead, masked to the same candidates
+and with the same arithmetic and tie rules, so the floats do not depend on the path taken.
 Units are metres and radians.
 """
 
