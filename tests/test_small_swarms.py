@@ -22,7 +22,7 @@ from test_broad_phase import EXAMPLES, coordinate, reaches, worlds
 from swarmrt.config.world import load_world
 from swarmrt.core import geometry, grid, physics
 from swarmrt.core.messages import Cmd, encode
-from swarmrt.core.physics import BodyLimits, BodyState, integrate
+from swarmrt.core.physics import BodyLimits, BodyState, Neighbours, integrate
 from swarmrt.core.sensing import ring_bearings
 from swarmrt.core.world_model import WorldModel
 
@@ -60,6 +60,21 @@ def test_dense_ray_casts_equal_the_sparse_ones_and_the_reference(world, max_rang
         [ref.cast_ray(obstacles, *pos[n], ux[n, r], uy[n, r], max_range) for r in range(rays)] for n in range(len(pos))
     ]
     np.testing.assert_array_equal(dense_alone, np.array(expected).reshape(len(pos), rays))
+
+
+@EXAMPLES
+@given(worlds(), reaches, coordinate(0.0, 0.5), st.integers(0, 2**32 - 1))
+def test_dense_ray_casts_take_the_given_body_pairs_as_the_sparse_ones_do(world, max_range, body_radius, seed):
+    """Any pairs, even too few: the dense cast tests exactly the bodies the sparse one does."""
+    obstacles, pos, headings = world
+    angles = headings[:, None] + ring_bearings(4)
+    i, j = Neighbours.of(pos, 2 * max_range + 2 * body_radius + 1.0).within(max_range + 2 * body_radius + 1.0)
+    keep = np.random.default_rng(seed).random(len(i)) < 0.7
+    pairs = i[keep], j[keep]
+    dense = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, np.arange(len(pos)), pairs)
+    with general_paths():
+        sparse = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, np.arange(len(pos)), pairs)
+    assert same_bits(dense, sparse)
 
 
 def test_a_dense_ray_cast_with_nothing_in_reach_misses_on_every_ray():

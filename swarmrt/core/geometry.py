@@ -457,15 +457,15 @@ class Obstacles:
             bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
         candidates = len(self._segments) + len(self.circles) + (0 if bodies is None else len(bodies))
         if ux.size * candidates <= _DENSE_PAIRS:
-            nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index)
+            nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
         else:
             nearest = self._cast_sparse(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
         return np.where(nearest <= max_range, nearest, np.inf)
 
-    def _cast_dense(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index):
+    def _cast_dense(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """cast_rays over every (candidate, ray) at once, with the sparse path's candidates (the
-        grid's box test, the walls' and discs' bounds; every other body, which the given body
-        pairs cover) and its arithmetic, so the minima are the same floats: for few rays a few
+        grid's box test, the walls' and discs' bounds, the body pairs or else every other body)
+        and its arithmetic, so the minima are the same floats: for few rays a few
         larger array operations cost less than many small ones. Rows are candidates and columns
         rays, so every operation runs along contiguous rows."""
         per_origin = ux.shape[1]
@@ -474,7 +474,7 @@ class Obstacles:
         along = origins[:, 0].repeat(per_origin), ray_oy, ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
         hits = []
-        discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index)
+        discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index, body_pairs)
         if discs is not None:
             cx, cy, radius, candidate, own = discs
             hits.append(rays.disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
@@ -485,23 +485,29 @@ class Obstacles:
             hits.append(rays.ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
         return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
 
-    def _dense_discs(self, circles, bodies, body_radius: float, self_index):
+    def _dense_discs(self, circles, bodies, body_radius: float, self_index, body_pairs):
         """What a dense cast tests for discs, in one pass: the solid circles any origin may hit
-        (`circles` (N, C): their box test), then the bodies; as (cx, cy, radius, candidate (N, K)
-        or None for all, each origin's own disc or None), or None if there are none."""
+        (`circles` (N, C): their box test), then the other bodies (those of body_pairs if given,
+        as the sparse path takes them); as (cx, cy, radius, candidate (N, K) or None for all,
+        each origin's own disc or None), or None if there are none."""
         cx, cy, radius = self.circles[self._solid].T
         some = circles.any()
         if bodies is None or not len(bodies):
             return (cx, cy, radius, circles, None) if some else None
+        others, own = None, self_index
+        if body_pairs is not None:
+            others, own = np.zeros((len(circles), len(bodies)), dtype=bool), None
+            others[body_pairs] = True
         if not some:
-            return bodies[:, 0], bodies[:, 1], body_radius, None, self_index
-        own = None if self_index is None else np.asarray(self_index) + len(cx)
+            return bodies[:, 0], bodies[:, 1], body_radius, others, own
+        if others is None:
+            others = np.ones((len(circles), len(bodies)), dtype=bool)
         return (
             np.concatenate([cx, bodies[:, 0]]),
             np.concatenate([cy, bodies[:, 1]]),
             np.concatenate([radius, np.full(len(bodies), body_radius)]),
-            np.concatenate([circles, np.ones((len(circles), len(bodies)), dtype=bool)], axis=1),
-            own,
+            np.concatenate([circles, others], axis=1),
+            None if own is None else np.asarray(own) + len(cx),
         )
 
     def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
