@@ -3,21 +3,29 @@
 Every query is evaluated on flat (query, candidate) pairs: a uniform grid (core/grid.py)
 proposes the obstacles and bodies that can be within reach and the exact arithmetic here
 decides, so the cost grows with the neighbours found, not with N x obstacles or N².
+For a few agents, where each numpy call's fixed cost outweighs its work, ray casts and surface
+distances take every (query, candidate) pair at once instead, masked to the same candidates
+and with the same arithmetic and tie rules, so the floats do not depend on the path taken.
 Units are metres and radians.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmrt.core import grid
+from swarmrt.core import grid, rays
 from swarmrt.core.grid import CellLists, canonical, grown, ragged
 
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
 _GRID_CELLS = 256  # an obstacle grid's cells are at least 1/256 of the bounds' longer side
 _GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
+_WALL_AXES = np.array([0, 1, 0, 1])  # the axis each bounds wall (left, bottom, right, top) is across
+_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # and its inward direction along it
+_DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
+_DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
 
 
 def wrap_angle(angles):
@@ -75,54 +83,17 @@ def point_in_polygon(points, polygon) -> np.ndarray:
     return np.logical_xor.reduce(crossings, axis=1)
 
 
-def _ray_circle_entry(ox, oy, ux, uy, cx, cy, radius):
-    """Distance along unit rays to where they enter circles; inf if missed or the origin is inside."""
-    mx = ox - cx
-    my = oy - cy
-    along = mx * ux + my * uy
-    discriminant = along * along - (mx * mx + my * my - radius * radius)
-    entry = -along - np.sqrt(np.maximum(discriminant, 0.0))
-    return np.where((discriminant >= 0.0) & (entry >= 0.0), entry, np.inf)
-
-
 def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
-    """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner).
-
-    Discs whose centre is farther than max_range + radius (with the grid's slack) cannot be
-    hit in range: one test per disc spares the work per ray.
-    """
+    """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner)."""
     dx = discs[:, 0] - origins[owner, 0]
     dy = discs[:, 1] - origins[owner, 1]
-    reach = grown(max_range + discs[:, 2], 0.0)
-    near = np.flatnonzero(dx * dx + dy * dy <= reach * reach)
+    near = np.flatnonzero(rays.disc_in_reach(dx * dx + dy * dy, discs[:, 2], max_range))
     owner, discs = owner[near], discs[near]
-    entry = _ray_circle_entry(
-        origins[owner, 0, None],
-        origins[owner, 1, None],
-        ux[owner],
-        uy[owner],
-        discs[:, 0, None],
-        discs[:, 1, None],
-        discs[:, 2, None],
-    )
+    mx = origins[owner, 0, None] - discs[:, 0, None]
+    my = origins[owner, 1, None] - discs[:, 1, None]
+    radius = discs[:, 2, None]
+    entry = rays.ray_circle_entry(mx, my, ux[owner], uy[owner], mx * mx + my * my - radius * radius)
     return _min_per_owner(owner, entry, ux.shape)
-
-
-def _ray_segment_entry(ox, oy, ux, uy, segments):
-    """Distance along unit rays (P, R) from origins (P, 1) to segments (P, 4); inf if missed."""
-    ax = segments[:, 0, None]
-    ay = segments[:, 1, None]
-    ex = segments[:, 2, None] - ax
-    ey = segments[:, 3, None] - ay
-    wx = ax - ox
-    wy = ay - oy
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        # Rays parallel to a segment divide by zero (or nearly: overflow); inf/nan fail the tests below.
-        cross = ux * ey - uy * ex
-        along_ray = (wx * ey - wy * ex) / cross
-        along_segment = (wx * uy - wy * ux) / cross
-        hit = (along_ray >= 0.0) & (along_segment >= 0.0) & (along_segment <= 1.0)
-    return np.where(hit, along_ray, np.inf)
 
 
 def _runs(group: np.ndarray) -> np.ndarray:
@@ -176,6 +147,17 @@ def _fill_deepest(signed, surface, query, obstacle, value, at) -> None:
     surface[query[start]] = at[best]
 
 
+def _deepest(signed, surface, value, at, allowed) -> None:
+    """Per point (rows of value (N, K), surface points at = (x, y) alike), in place: the lowest
+    value among those `allowed` (None: all) and its surface point, the first winning ties."""
+    masked = value if allowed is None else np.where(allowed, value, np.inf)
+    best = np.arange(len(value)), masked.argmin(axis=1)
+    some = slice(None) if allowed is None else allowed.any(axis=1)
+    signed[some] = value[best][some]
+    surface[some, 0] = at[0][best][some]
+    surface[some, 1] = at[1][best][some]
+
+
 def _unit_or_x(dx, dy):
     """Unit vectors of (dx, dy), with +x where the vector is zero so coincident points stay defined."""
     norm = np.sqrt(dx * dx + dy * dy)
@@ -201,6 +183,11 @@ class Obstacles:
     _segments: np.ndarray = field(init=False, repr=False)
     _first_edge: np.ndarray = field(init=False, repr=False)  # (P + 1,) polygon p: [first[p], first[p+1])
     _boxes: np.ndarray = field(init=False, repr=False)  # (C + P, 4) bounding boxes, for the grid
+    _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
+    _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
+    _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
+    _polygon_ends: tuple = field(init=False, repr=False)  # their ax, ay, bx, by, each (P, V)
+    _polygon_real: np.ndarray = field(init=False, repr=False)  # (P, V) False where padded
     _grids: dict = field(init=False, repr=False)  # grid cell size -> CellLists of _boxes
     _span: float = field(init=False, repr=False)  # the bounds' longer side
     _cell_floor: float = field(init=False, repr=False)  # the smallest cell (and first reach) used
@@ -242,12 +229,30 @@ class Obstacles:
             "_segments": np.vstack([self.edges, walls]),
             "_first_edge": np.searchsorted(self.edge_polygon, np.arange(len(self.polygons) + 1)),
             "_boxes": np.vstack(boxes),
+            "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
+            "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
             "_span": max(xmax - xmin, ymax - ymin),
             "_cell_floor": max(xmax - xmin, ymax - ymin) / _GRID_CELLS,
         }
         for name, value in derived.items():
             object.__setattr__(self, name, value)
+        for name, value in self._polygon_table().items():
+            object.__setattr__(self, name, value)
+
+    def _polygon_table(self) -> dict:
+        """Every polygon's edges as a (P, V) table for the dense queries: a polygon with fewer
+        than V edges repeats its last, which `_polygon_real` leaves out of the inside test."""
+        first = self._first_edge if len(self.polygons) else np.zeros(1, dtype=np.int64)
+        counts = np.diff(first)
+        width = np.arange(counts.max() if len(counts) else 0)
+        edges = first[:-1, None] + np.minimum(width, counts[:, None] - 1)
+        ends = self._segments[edges] if edges.size else np.empty((0, 0, 4))
+        return {
+            "_polygon_edges": edges,
+            "_polygon_ends": tuple(np.ascontiguousarray(ends[..., k]) for k in range(4)),
+            "_polygon_real": width < counts[:, None],
+        }
 
     def _near(self, points, reach: float):
         """(query, obstacle) of the circles and polygons that can be within reach of each point or
@@ -255,13 +260,17 @@ class Obstacles:
         count = len(self._boxes)
         if not np.isfinite(reach):
             return np.divmod(np.arange(len(points) * count), max(count, 1))
+        return self._grid(reach).near(points, reach)
+
+    def _grid(self, reach: float) -> CellLists:
+        """The grid of the obstacles' boxes for queries of this reach, built once per reach."""
         cell = max(reach, self._cell_floor)
         grid = self._grids.get(cell)
         if grid is None:
             if len(self._grids) >= _GRIDS_KEPT:
                 self._grids.clear()
             grid = self._grids[cell] = CellLists(self._boxes, cell)
-        return grid.near(points, reach)
+        return grid
 
     def _split(self, query, obstacle):
         """Candidate pairs split into (query, circle) and (query, polygon)."""
@@ -308,11 +317,14 @@ class Obstacles:
         dy = py - cy
         return np.sqrt(dx * dx + dy * dy), np.stack([cx, cy], axis=-1)
 
-    def _walls_near(self, points, reach: float):
-        """(query, segment) of the bounds walls whose line lies within reach of each point."""
-        gap = np.abs(points[:, [0, 1, 0, 1]] - self.bounds)  # left, bottom, right, top
-        query, wall = np.nonzero(gap <= grown(reach, self._span))
-        return query, len(self.edges) + wall
+    def _wall_gaps(self, points) -> np.ndarray:
+        """(N, 4) distance of each point from each bounds wall's line (left, bottom, right, top),
+        negative on the outer side."""
+        return (points[:, _WALL_AXES] - self.bounds) * _INWARD
+
+    def _walls_within(self, points, reach: float) -> np.ndarray:
+        """(N, 4) whether each bounds wall's line lies within reach of each point."""
+        return np.abs(self._wall_gaps(points)) <= grown(reach, self._span)
 
     def _outside_bounds(self, points) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.bounds
@@ -350,26 +362,69 @@ class Obstacles:
 
     def _surface_within(self, points, max_range: float):
         """surface_distance looking only at the obstacles that can be within max_range."""
+        dense = len(points) * (len(self.circles) + self._polygon_edges.size) <= _DENSE_SURFACE
+        if dense:  # the candidates as a matrix (None: all)
+            candidate = self._grid(max_range).meets(points, max_range) if np.isfinite(max_range) else None
+            nothing = candidate is not None and not candidate.any()
+        else:
+            query, obstacle = self._near(points, max_range)
+            nothing = not len(query)
+        if nothing and (self._wall_gaps(points) > grown(max_range, self._span)).all():
+            # No obstacle can be within max_range and every point is inside the bounds, farther
+            # than that from each wall's line: nothing is near.
+            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         rows = np.arange(len(points))
-        (cq, circle), (pq, polygon) = self._split(*self._near(points, max_range))
         # Each point's deepest circle, deepest polygon and the bounds, in obstacle order.
         signed = np.full((len(points), 3), np.inf)
         surface = np.full((len(points), 3, 2), np.nan)
-        if len(cq):  # no candidates, nothing to fill: the arrays are spared
-            _fill_deepest(signed[:, 0], surface[:, 0], cq, circle, *self._circle_surface(points[cq], circle))
-        if len(pq):
-            polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
-            polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
-            _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
+        if dense:
+            self._fill_dense(points, candidate, signed, surface)
+        else:
+            (cq, circle), (pq, polygon) = self._split(query, obstacle)
+            if len(cq):  # no candidates, nothing to fill: the arrays are spared
+                _fill_deepest(signed[:, 0], surface[:, 0], cq, circle, *self._circle_surface(points[cq], circle))
+            if len(pq):
+                polygon_distance, polygon_surface, inside = self._polygon_surface(points, pq, polygon)
+                polygon_signed = np.where(inside, -polygon_distance, polygon_distance)
+                _fill_deepest(signed[:, 1], surface[:, 1], pq, polygon, polygon_signed, polygon_surface)
         wall_distance, wall_surface = self._wall_surface(points)
-        wall = np.argmin(wall_distance, axis=1)
+        wall = wall_distance.argmin(axis=1)
         bounds_distance = wall_distance[rows, wall]
         signed[:, 2] = np.where(self._outside_bounds(points), -bounds_distance, bounds_distance)
         surface[:, 2] = wall_surface[rows, wall]
-        kind = np.argmin(signed, axis=1)
+        kind = signed.argmin(axis=1)
         distance = signed[rows, kind]
         beyond = distance > max_range
         return np.where(beyond, np.inf, distance), np.where(beyond[:, None], np.nan, surface[rows, kind])
+
+    def _fill_dense(self, points, candidate, signed, surface) -> None:
+        """_surface_within's deepest circle and polygon of few points, every (point, obstacle) pair
+        at once (`candidate` (N, C + P), None for all, masks the sparse path's candidates), with its
+        arithmetic and tie rules (the first edge, the lowest-numbered obstacle): the same floats."""
+        px, py = points[:, 0, None], points[:, 1, None]
+        count = len(self.circles)
+        allowed = None if candidate is None else candidate[:, :count]
+        if count and (allowed is None or allowed.any()):
+            cx, cy, radius = self.circles.T
+            ux, uy, centre_distance = _unit_or_x(px - cx, py - cy)
+            at = cx + radius * ux, cy + radius * uy
+            _deepest(signed[:, 0], surface[:, 0], centre_distance - radius, at, allowed)
+        allowed = None if candidate is None else candidate[:, count:]
+        if self.polygons and (allowed is None or allowed.any()):
+            ax, ay, bx, by = self._polygon_ends  # (P, V): every polygon's edges
+            qx, qy = px[..., None], py[..., None]
+            cx, cy = _closest_on_segments(qx, qy, ax, ay, bx, by)
+            dx = qx - cx
+            dy = qy - cy
+            distance = np.sqrt(dx * dx + dy * dy)
+            n, polygons, width = distance.shape
+            # Each (point, polygon)'s nearest edge, flat; a repeated last edge never comes first.
+            pick = distance.reshape(-1, width).argmin(axis=1) + np.arange(0, n * polygons * width, width)
+            nearest_distance, nearest_x, nearest_y = (a.ravel()[pick].reshape(n, polygons) for a in (distance, cx, cy))
+            crossings = _crossings(qx, qy, ax, ay, bx, by) & self._polygon_real
+            inside = np.logical_xor.reduce(crossings, axis=2)
+            polygon_signed = np.where(inside, -nearest_distance, nearest_distance)
+            _deepest(signed[:, 1], surface[:, 1], polygon_signed, (nearest_x, nearest_y), allowed)
 
     def contains(self, points) -> np.ndarray:
         """(N,) True strictly inside a circle (radius > 0) or polygon, or outside the bounds."""
@@ -398,11 +453,69 @@ class Obstacles:
         angles = np.asarray(angles, dtype=float)
         ux = np.cos(angles)
         uy = np.sin(angles)
+        if bodies is not None:
+            bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
+        candidates = len(self._segments) + len(self.circles) + (0 if bodies is None else len(bodies))
+        if ux.size * candidates <= _DENSE_PAIRS:
+            nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
+        else:
+            nearest = self._cast_sparse(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
+        return np.where(nearest <= max_range, nearest, np.inf)
+
+    def _cast_dense(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
+        """cast_rays over every (candidate, ray) at once, with the sparse path's candidates (the
+        grid's box test, the walls' and discs' bounds, the body pairs or else every other body)
+        and its arithmetic, so the minima are the same floats: for few rays a few
+        larger array operations cost less than many small ones. Rows are candidates and columns
+        rays, so every operation runs along contiguous rows."""
+        per_origin = ux.shape[1]
+        ox, oy = origins[:, 0, None], origins[:, 1, None]
+        ray_oy = origins[:, 1].repeat(per_origin)
+        along = origins[:, 0].repeat(per_origin), ray_oy, ux.ravel(), uy.ravel()
+        meets = self._grid(max_range).meets(origins, max_range)
+        hits = []
+        discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index, body_pairs)
+        if discs is not None:
+            cx, cy, radius, candidate, own = discs
+            hits.append(rays.disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
+        candidate = np.concatenate([meets[:, self._edge_box], self._walls_within(origins, max_range)], axis=1)
+        used = np.flatnonzero(candidate.any(axis=0))
+        if len(used):
+            hidden_ox = rays.hidden(candidate[:, used], ox, per_origin)
+            hits.append(rays.ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
+        return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
+
+    def _dense_discs(self, circles, bodies, body_radius: float, self_index, body_pairs):
+        """What a dense cast tests for discs, in one pass: the solid circles any origin may hit
+        (`circles` (N, C): their box test), then the other bodies (those of body_pairs if given,
+        as the sparse path takes them); as (cx, cy, radius, candidate (N, K) or None for all,
+        each origin's own disc or None), or None if there are none."""
+        cx, cy, radius = self.circles[self._solid].T
+        some = circles.any()
+        if bodies is None or not len(bodies):
+            return (cx, cy, radius, circles, None) if some else None
+        others, own = None, self_index
+        if body_pairs is not None:
+            others, own = np.zeros((len(circles), len(bodies)), dtype=bool), None
+            others[body_pairs] = True
+        if not some:
+            return bodies[:, 0], bodies[:, 1], body_radius, others, own
+        if others is None:
+            others = np.ones((len(circles), len(bodies)), dtype=bool)
+        return (
+            np.concatenate([cx, bodies[:, 0]]),
+            np.concatenate([cy, bodies[:, 1]]),
+            np.concatenate([radius, np.full(len(bodies), body_radius)]),
+            np.concatenate([circles, others], axis=1),
+            None if own is None else np.asarray(own) + len(cx),
+        )
+
+    def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
+        """cast_rays on the flat (origin, candidate) pairs the grids propose."""
         (cq, circle), (pq, polygon) = self._split(*self._near(origins, max_range))
         solid = self.circles[circle, 2] > 0.0
         owners, discs = [cq[solid]], [self.circles[circle[solid]]]
         if bodies is not None:
-            bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
             owner, body = _other_bodies(origins, bodies, max_range + body_radius, self_index, body_pairs)
             owners.append(owner)
             discs.append(np.column_stack([bodies[body], np.full(len(body), body_radius)]))
@@ -410,12 +523,11 @@ class Obstacles:
         owner, disc = _merged(owners, discs)
         circle_hits = _ray_circle_hits(origins, ux, uy, owner, disc, max_range)
         pair, edge, _ = self._edges_of(polygon)
-        wall_owner, wall = self._walls_near(origins, max_range)
-        owner, segment = _merged([pq[pair], wall_owner], [edge, wall])
-        segments = self._segments[segment]
-        entry = _ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], segments)
-        nearest = np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
-        return np.where(nearest <= max_range, nearest, np.inf)
+        wall_owner, wall = self._walls_within(origins, max_range).nonzero()
+        owner, segment = _merged([pq[pair], wall_owner], [edge, len(self.edges) + wall])
+        ends = self._segments[segment].T[:, :, None]
+        entry = rays.ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)
+        return np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
 
     def nearest_points(self, points, max_range: float):
         """Nearest surface point of each obstacle within max_range of each query point, flattened.
