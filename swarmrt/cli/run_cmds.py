@@ -74,7 +74,7 @@ def launch(
     workers: Annotated[
         int,
         typer.Option(
-            help="--backend inprocess: processes the agents' decisions are split among (the same ground truth for any number; worth it for hundreds of agents and more)."
+            help="--backend inprocess: processes the agents' decisions are split among (the same ground truth for any number; each worker's agents cost ~8 us more per tick to ship, so on 2 cores it gained 1.06x at 10,000 agents and lost at 1,000)."
         ),
     ] = 1,
     restart: Annotated[
