@@ -27,6 +27,7 @@ from swarmrt.run.experiment import (
     validate,
 )
 from swarmrt.run.sweep_tables import mean_ci
+from swarmrt.transport.process import PARENT_ENV
 
 PLOTS = (
     "success_vs_loss.png",
@@ -272,7 +273,10 @@ def test_a_tiny_real_sweep_writes_tables_and_plots(tmp_path):
         "--out",
         str(out),
     ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    # As from a process that ran a distributed launch before (the API, a notebook): the
+    # runs' forkserver is tied to this sweep, not to that old supervisor.
+    env = {**os.environ, PARENT_ENV: str(os.getppid())}
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
 
     rows = read_csv(out / "results.csv")

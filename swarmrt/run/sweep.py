@@ -28,13 +28,14 @@ from swarmrt.run.launching import LaunchRequest, run_launch
 from swarmrt.run.supervisor import EXIT_INTERRUPTED
 from swarmrt.run.sweep_plots import make_plots
 from swarmrt.run.sweep_tables import write_tables
-from swarmrt.transport.process import stop_forkserver
+from swarmrt.transport.process import start_forkserver, stop_forkserver
 
 STOP_WAIT = 10.0  # s for an interrupted run to write its summary and leave
 # What a run imports, loaded once into the runs' forkserver rather than by every run: a
 # fresh interpreter spent ~0.3 s of CPU per run on them, a sixth of an 8-agent run. The
 # CLI comes along as the `swarmrt` console script is every child's main module.
 RUN_PRELOAD = [
+    "swarmrt.transport.process",  # first: the forkserver dies with this process (see its PRELOAD)
     "numpy",
     "zenoh",
     "swarmrt.cli.app",
@@ -95,7 +96,6 @@ class Sweep:
         # A forkserver starts as a fresh interpreter, so the runs it forks inherit nothing
         # of this process's threads (the worker pool, the progress display).
         self.ctx = multiprocessing.get_context("forkserver")
-        self.ctx.set_forkserver_preload(RUN_PRELOAD)
 
     def run_one(self, plan: RunPlan) -> tuple[RunPlan, str | None]:
         """One run in its own process, from a worker thread; the error, if it failed."""
@@ -174,6 +174,8 @@ class Sweep:
         (exp.out / "logs").mkdir(parents=True, exist_ok=True)
         todo = [p for p in self.plans if finished_summary(exp, p) is None]
         done = len(self.plans) - len(todo)
+        if todo:
+            start_forkserver(self.ctx, RUN_PRELOAD)  # here, before any thread of ours
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,

@@ -192,15 +192,17 @@ def child_main(spec: ProcessSpec) -> None:
     os._exit(code)
 
 
-def start_forkserver(ctx) -> int | None:
-    """Start the forkserver of `ctx` tied to this process; return its pid.
+def start_forkserver(ctx, preload: list[str] = PRELOAD) -> int | None:
+    """Start the forkserver of `ctx`, with `preload` loaded, tied to this process; return its pid.
 
     Call it before this process opens a Zenoh session: a process forked after its
     parent opened one hangs in `zenoh.open()` (measured), and the forkserver forks.
+    Tied to this process, and not to whichever process set PARENT_ENV in the
+    environment this one inherited (a supervisor that ran earlier in the caller's process).
     """
     from multiprocessing import forkserver
 
-    ctx.set_forkserver_preload(PRELOAD)
+    ctx.set_forkserver_preload(preload)
     os.environ[PARENT_ENV] = str(os.getpid())
     forkserver.ensure_running()
     return getattr(forkserver._forkserver, "_forkserver_pid", None)
