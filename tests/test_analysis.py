@@ -141,3 +141,23 @@ def test_a_tick_with_a_nan_or_inf_position_spoils_that_ticks_pair_minimum_only()
                 separation.add(pos, None if previous is None else np.hypot(*(pos - previous).T))
                 previous = pos
             assert separation.minimum == expected
+
+
+def test_a_truth_with_a_non_finite_state_or_the_wrong_size_is_dropped_and_counted():
+    """A rogue world's or a corrupt log's truth: nothing in it is measured (the obstacle
+    distances of a nan position were an IndexError deep in the geometry), and the summary
+    counts it among the rejected messages; the rest of the run is analysed as without it."""
+    info = world_info("corridor.toml", 6)
+    walk_pos = walk(info, 5, 90, 0.05, 0.0)
+    clean = fed(info, walk_pos)
+    analysis = RunAnalysis(info)
+    for k, pos in enumerate(walk_pos):
+        analysis.add_truth(truth_at(k, info.dt, pos))
+        if k in (30, 31, 32):  # a bad truth for the next tick, before the good one
+            bad = pos.copy()
+            bad[k % 6] = (np.nan, np.inf, -np.inf)[k - 30]
+            analysis.add_truth(truth_at(k + 1, info.dt, bad) if k != 32 else truth_at(k + 1, info.dt, pos[:4]))
+    assert analysis.unusable_truths == 3
+    assert analysis.summary()["rejected_messages"] == clean.summary()["rejected_messages"] + 3
+    assert np.array_equal(analysis.min_obstacle_distance, clean.min_obstacle_distance)
+    assert analysis.min_separation == clean.min_separation

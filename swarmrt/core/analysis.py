@@ -274,6 +274,7 @@ class RunAnalysis:
         self.samples: list[tuple[float, BehaviourFigures]] = []  # (t, behaviour_figures) every BEHAVIOUR_SAMPLE_S
         self.sample_every = max(1, round(BEHAVIOUR_SAMPLE_S / info.dt))
         self._final_vel: tuple[list[float], list[float]] = ([0.0] * self.n, [0.0] * self.n)
+        self.unusable_truths = 0  # truths of the wrong size or with non-finite states: dropped, counted
         self.set_goal(None)
 
     def set_goal(self, goal: Goal | None) -> None:
@@ -286,6 +287,15 @@ class RunAnalysis:
 
     def add_truth(self, truth: Truth) -> None:
         if truth.tick <= self.last_tick:
+            return
+        n = self.n
+        if not (len(truth.x) == len(truth.y) == len(truth.vx) == len(truth.vy) == n) or not (
+            np.isfinite(truth.x).all()
+            and np.isfinite(truth.y).all()
+            and np.isfinite(truth.vx).all()
+            and np.isfinite(truth.vy).all()
+        ):
+            self.unusable_truths += 1  # a rogue world's or a corrupt log's: nothing to measure in it
             return
         pos = np.ascontiguousarray(np.array((truth.x, truth.y)).T)
         waiting = np.isnan(self.time_to_goal)
@@ -419,7 +429,7 @@ class RunAnalysis:
             "late_ticks": self.counter_total("late_ticks", "world"),
             "agents_lost": self.event_counts.get("agent_lost", 0),
             "agents_respawned": self.event_counts.get("agent_respawned", 0),
-            "rejected_messages": self.counter_total("rejected"),
+            "rejected_messages": self.counter_total("rejected") + self.unusable_truths,
             "behaviour": self.behaviour(),
             "per_agent": per_agent,
         }
