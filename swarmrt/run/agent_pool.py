@@ -28,6 +28,17 @@ Decision = tuple[Cmd, str | None]  # an agent's command (its broadcast in `nbr`)
 WORKER_GRACE = 5.0  # s for a worker to hand in its counters and leave
 
 
+def hear_in_range(brains, senses: list[Sense], previous: list[Nbr]) -> None:
+    """The direct transport in one process: every agent hears the last tick's broadcasts
+    of the senders it had in range (`brains[id]`: its brain)."""
+    by_sender = {m.id: m for m in previous}
+    for sense in senses:
+        brain = brains[sense.id]
+        for sender in sense.in_range:
+            if sender in by_sender:
+                brain.hear(by_sender[sender])
+
+
 class Brains:
     """The brains of some agents, and one tick of theirs: what an agent process does with a
     sense, for each of them."""
@@ -47,11 +58,7 @@ class Brains:
             for brain in brains.values():
                 brain.set_goal(goal)
         if previous is not None:
-            by_sender = {m.id: m for m in previous}
-            for sense in senses:
-                for sender in sense.in_range:
-                    if sender in by_sender:
-                        brains[sense.id].hear(by_sender[sender])
+            hear_in_range(brains, senses, previous)
         out = []
         for sense in senses:
             brain = brains[sense.id]
@@ -96,7 +103,6 @@ class AgentPool:
     def __init__(self, cfg: WorldConfig, goal: Goal, workers: int):
         n = cfg.agents.count
         self.workers = workers
-        self.slice_of = [i % workers for i in range(n)]
         self.here = Brains(cfg, list(range(0, n, workers)), goal)
         ctx = multiprocessing.get_context("spawn")  # nothing of this process's threads or state
         self.conns: list[Connection] = []
@@ -126,7 +132,7 @@ class AgentPool:
         goals, self.goals = self.goals, []
         parts: list[list[Sense]] = [[] for _ in range(self.workers)]
         for sense in senses:
-            parts[self.slice_of[sense.id]].append(sense)
+            parts[sense.id % self.workers].append(sense)
         wire_goals = [encode(g) for g in goals]
         wire_previous = None if previous is None else [encode(m) for m in previous]
         for conn, proc, part in zip(self.conns, self.procs, parts[1:]):

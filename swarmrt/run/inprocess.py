@@ -24,7 +24,7 @@ from swarmrt.core.onboard import Onboard, Records
 from swarmrt.core.schema import WorldConfig
 from swarmrt.core.summary import RunSummary, compose_summary
 from swarmrt.core.world_model import WorldModel
-from swarmrt.run.agent_pool import AgentPool
+from swarmrt.run.agent_pool import AgentPool, hear_in_range
 from swarmrt.run.rundir import RunDir
 from swarmrt.tools.log_writer import LogWriter
 
@@ -102,6 +102,19 @@ class InprocessRun:
     def pooled_tick(self, pool: AgentPool) -> None:
         """One tick with the brains in a pool: the same steps as `sense()` and `command()`,
         the decisions made by the pool's processes together."""
+        senses = self.open_tick()
+        t0 = time.perf_counter()
+        decisions = pool.decide(senses, None if self.medium is not None else self.previous)
+        for sense, (cmd, note) in zip(senses, decisions):
+            self.report(sense, note)
+            self.world.command(cmd)
+        self.sent = [cmd.nbr for cmd, _ in decisions if cmd.nbr is not None]
+        self.spent.agents += time.perf_counter() - t0
+        self.carry_and_step(self.spent)
+
+    def open_tick(self) -> list[Sense]:
+        """Truth out, every sense in; with the medium, the broadcasts due ride in them (the
+        world judged those of k-1)."""
         world, spent = self.world, self.spent
         self.on_truth(world.truth())
         t0 = time.perf_counter()
@@ -110,17 +123,9 @@ class InprocessRun:
         if self.medium is not None:
             self.medium.open_tick(world.tick, world.in_range)
             self.medium.deliver(senses)
-        t2 = time.perf_counter()
-        decisions = pool.decide(senses, None if self.medium is not None else self.previous)
-        for sense, (cmd, note) in zip(senses, decisions):
-            self.report(sense, note)
-            world.command(cmd)
-        self.sent = [cmd.nbr for cmd, _ in decisions if cmd.nbr is not None]
-        t4 = time.perf_counter()
-        self.carry_and_step(spent)
         spent.world += t1 - t0
-        spent.radio += t2 - t1
-        spent.agents += t4 - t2
+        spent.radio += time.perf_counter() - t1
+        return senses
 
     def report(self, sense: Sense, note: str | None) -> None:
         """An agent's event, and what the leader makes of it (a new goal, for every brain)."""
@@ -162,27 +167,17 @@ class InprocessRun:
         what every agent knows now (in id order)."""
         if self.pool is not None:
             raise RuntimeError("sense() and command() hand out every agent's knowledge: they need workers = 1")
-        world, brains, medium, spent = self.world, self.brains, self.medium, self.spent
-        self.on_truth(world.truth())
+        brains, spent = self.brains, self.spent
+        senses = self.open_tick()
         t0 = time.perf_counter()
-        senses = world.senses()
+        if self.medium is None:
+            hear_in_range(brains, senses, self.previous)
         t1 = time.perf_counter()
-        if medium is not None:  # the world judged the broadcasts of k-1: the due ones ride in the senses
-            medium.open_tick(world.tick, world.in_range)
-            medium.deliver(senses)
-        else:  # each agent hears the k-1 broadcasts of the senders in its range
-            by_sender = {m.id: m for m in self.previous}
-            for sense in senses:
-                for sender in sense.in_range:
-                    if sender in by_sender:
-                        brains[sense.id].hear(by_sender[sender])
-        t2 = time.perf_counter()
         self.sent = [msg for msg in (brains[s.id].broadcast(s) for s in senses) if msg is not None]
         self.senses = senses
         self.knowledge = [brains[s.id].know(s) for s in senses]
-        spent.world += t1 - t0
-        spent.radio += t2 - t1
-        spent.agents += time.perf_counter() - t2
+        spent.radio += t1 - t0
+        spent.agents += time.perf_counter() - t1
         return self.knowledge
 
     def command(self, given: typing.Mapping[int, Command] | None = None) -> None:

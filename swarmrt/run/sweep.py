@@ -1,12 +1,13 @@
 """`swarmrt experiment`, the running: every missing run of the plan, `jobs` at a time.
 
 Each run is one `run_launch` in lockstep in a process of its own (forked by a forkserver
-that has the run's modules loaded already, in its own session), so a crash, a hang or a leak in one run cannot touch the others, and each run
-is exactly what `swarmrt launch` would give. Its output goes to `OUT/logs/<run_id>.log`,
-its summary to `OUT/runs/<run_id>/summary.json`. Ctrl-C (or SIGTERM) stops the running
-launches cleanly and together: each writes its summary as an interrupted run, which is run
-again next time. The tables are rewritten after every run, in the plan's order whatever
-order the runs finish in (so any `jobs` gives the same tables); the plots at the end.
+that has the run's modules loaded already, in its own session), so a crash, a hang or a
+leak in one run cannot touch the others, and each run is exactly what `swarmrt launch`
+would give. Its output goes to `OUT/logs/<run_id>.log`, its summary to
+`OUT/runs/<run_id>/summary.json`. Ctrl-C (or SIGTERM) stops the running launches cleanly
+and together: each writes its summary as an interrupted run, which is run again next
+time. The tables are rewritten after every run, in the plan's order whatever order the
+runs finish in (so any `jobs` gives the same tables); the plots at the end.
 """
 
 from __future__ import annotations
