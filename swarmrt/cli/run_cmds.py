@@ -350,6 +350,7 @@ def bench(
     from rich.table import Table
 
     from swarmrt.run.bench import bench_inprocess_size, bench_size
+    from swarmrt.run.launching import workers_problem
 
     try:
         sizes = [int(n) for n in agents.split(",")]
@@ -359,8 +360,8 @@ def bench(
         raise UserError(f"--agents {agents!r} / --ticks {ticks} / --density {density}: must be positive")
     if backend not in ("distributed", "inprocess"):
         raise UserError(f"--backend {backend!r}: expected distributed or inprocess")
-    if workers < 1 or (workers > 1 and backend != "inprocess"):
-        raise UserError(f"--workers {workers}: must be >= 1, and more than 1 only with --backend inprocess")
+    if problem := workers_problem(workers, backend):
+        raise UserError(problem)
     # The largest size must fit the world's spawn; with --density the arena grows to hold each.
     cfg = load_world(world, agents=None if density is not None else max(sizes))
     console = Console(stderr=True)

@@ -95,6 +95,15 @@ def resolve_world(req: LaunchRequest) -> ResolvedWorld:
     return ResolvedWorld(spec, cfg, clock)
 
 
+def workers_problem(workers: int, backend: str) -> str | None:
+    """What is wrong with `--workers` on `backend`, if anything (launch and bench alike)."""
+    if workers < 1:
+        return f"--workers {workers}: must be >= 1"
+    if workers > 1 and backend != "inprocess":
+        return f"--workers {workers}: only the in-process backend splits its agents among processes (the distributed one runs one per agent)"
+    return None
+
+
 def resolve_launch(req: LaunchRequest) -> LaunchOptions:
     """Everything `swarmrt launch` checks before it starts anything, as supervisor options."""
     world = resolve_world(req)
@@ -106,12 +115,8 @@ def resolve_launch(req: LaunchRequest) -> LaunchOptions:
         raise LaunchError(f"--backend {req.backend!r}: must be {' or '.join(map(repr, BACKENDS))}")
     if req.backend == "inprocess" and world.clock != "lockstep":
         raise LaunchError(f"--backend inprocess --clock {world.clock}: the in-process backend runs lockstep only")
-    if req.workers < 1:
-        raise LaunchError(f"--workers {req.workers}: must be >= 1")
-    if req.workers > 1 and req.backend != "inprocess":
-        raise LaunchError(
-            f"--workers {req.workers}: only the in-process backend splits its agents among processes (the distributed one runs one per agent)"
-        )
+    if problem := workers_problem(req.workers, req.backend):
+        raise LaunchError(problem)
     restart = req.restart or s.restart
     if restart not in RESTART_POLICIES:
         raise LaunchError(f"--restart {restart!r}: must be one of {', '.join(RESTART_POLICIES)}")
