@@ -69,11 +69,16 @@ def straightforward(info: WorldInfo, walk_pos: list[np.ndarray]) -> tuple[np.nda
         distance_min = np.minimum(distance_min, distance)
         clearance_min = np.minimum(clearance_min, distance - info.agent_radius)
         if len(pos) > 1:
-            diff = pos[:, None, :] - pos[None, :, :]
-            d2 = np.einsum("ijk,ijk->ij", diff, diff)
-            np.fill_diagonal(d2, np.inf)
-            separation = min(separation, float(np.sqrt(d2.min())))
+            separation = min(separation, pair_minimum(pos))
     return distance_min, clearance_min, separation
+
+
+def pair_minimum(pos: np.ndarray) -> float:
+    """The least distance between two agents at one tick, from every pair."""
+    diff = pos[:, None, :] - pos[None, :, :]
+    d2 = np.einsum("ijk,ijk->ij", diff, diff)
+    np.fill_diagonal(d2, np.inf)
+    return float(np.sqrt(d2.min()))
 
 
 def assert_same(info: WorldInfo, walk_pos: list[np.ndarray], batch: int | None = None) -> None:
@@ -129,10 +134,7 @@ def test_a_tick_with_a_nan_or_inf_position_spoils_that_ticks_pair_minimum_only()
     with np.errstate(invalid="ignore"):  # inf - inf
         expected = math.inf
         for pos in walk_pos:
-            diff = pos[:, None, :] - pos[None, :, :]
-            d2 = np.einsum("ijk,ijk->ij", diff, diff)
-            np.fill_diagonal(d2, np.inf)
-            expected = min(expected, float(np.sqrt(d2.min())))
+            expected = min(expected, pair_minimum(pos))
         for batch in (1, 7, 512):
             separation = SeparationMinimum(5)
             separation.BATCH = batch

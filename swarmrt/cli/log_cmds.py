@@ -266,17 +266,17 @@ def viz(
     Without an output option: the desktop viewer when a display is present, else an .rrd file (next to the log, or <run_id>.rrd)."""
     from swarmrt.nodes import viz as viz_module
 
+    if screenshot is not None and from_ is None:
+        raise UserError("--screenshot needs --from LOG")
+    if fps < 0:
+        raise UserError(f"--fps {fps}: must be >= 0")
     reader = None
-    if from_ is not None:
+    if from_ is not None:  # opened after the checks, so a UserError leaves no reader open
         from swarmrt.tools.mcap_log import open_log
 
         with strict_verdict():  # before any output exists
             reader = open_log(from_, strict=strict)
         note(reader.note())
-    if screenshot is not None and from_ is None:
-        raise UserError("--screenshot needs --from LOG")
-    if fps < 0:
-        raise UserError(f"--fps {fps}: must be >= 0")
     try:
         code = viz_module.main(
             log=reader,

@@ -247,6 +247,15 @@ def round_figure(value: float, digits: int = 4) -> float | None:
     return round(float(value), digits) if math.isfinite(value) else None
 
 
+def usable_state(truth: Truth, n: int) -> np.ndarray | None:
+    """A truth's x, y, vx, vy (4, N) in one conversion; None if it is not of `n` agents or
+    not finite."""
+    if not len(truth.x) == len(truth.y) == len(truth.vx) == len(truth.vy) == n:
+        return None
+    state = np.array((truth.x, truth.y, truth.vx, truth.vy))
+    return state if np.isfinite(state).all() else None
+
+
 class RunAnalysis:
     """Accumulates per-agent and swarm metrics tick by tick."""
 
@@ -273,7 +282,7 @@ class RunAnalysis:
         self.stats: dict[tuple[str, int], dict] = {}
         self.samples: list[tuple[float, BehaviourFigures]] = []  # (t, behaviour_figures) every BEHAVIOUR_SAMPLE_S
         self.sample_every = max(1, round(BEHAVIOUR_SAMPLE_S / info.dt))
-        self._final_vel: tuple[list[float], list[float]] = ([0.0] * self.n, [0.0] * self.n)
+        self._final_vel = np.zeros((2, self.n))  # (2, N): transposed only when read
         self.unusable_truths = 0  # truths of the wrong size or with non-finite states: dropped, counted
         self.set_goal(None)
 
@@ -288,16 +297,11 @@ class RunAnalysis:
     def add_truth(self, truth: Truth) -> None:
         if truth.tick <= self.last_tick:
             return
-        n = self.n
-        if not (len(truth.x) == len(truth.y) == len(truth.vx) == len(truth.vy) == n) or not (
-            np.isfinite(truth.x).all()
-            and np.isfinite(truth.y).all()
-            and np.isfinite(truth.vx).all()
-            and np.isfinite(truth.vy).all()
-        ):
+        state = usable_state(truth, self.n)
+        if state is None:
             self.unusable_truths += 1  # a rogue world's or a corrupt log's: nothing to measure in it
             return
-        pos = np.ascontiguousarray(np.array((truth.x, truth.y)).T)
+        pos = np.ascontiguousarray(state[:2].T)
         waiting = np.isnan(self.time_to_goal)
         step = None
         if self.prev_pos is not None:
@@ -306,7 +310,7 @@ class RunAnalysis:
             self.path_to_goal += np.where(waiting, step, 0.0)
         self.prev_pos = pos
         self.final = pos
-        self._final_vel = (truth.vx, truth.vy)
+        self._final_vel = state[2:]
         if truth.tick % self.sample_every == 0:
             self.samples.append((truth.t, behaviour_figures(pos, self.final_vel, self.goal, self.info.comms_range)))
         self.last_tick, self.last_t = truth.tick, truth.t
@@ -330,8 +334,8 @@ class RunAnalysis:
 
     @property
     def final_vel(self) -> np.ndarray:
-        """The velocities (N, 2) of the last truth (kept as it came: most ticks never read it)."""
-        return np.ascontiguousarray(np.array(self._final_vel).T)
+        """The velocities (N, 2) of the last truth (kept as (2, N): most ticks never read it)."""
+        return np.ascontiguousarray(self._final_vel.T)
 
     @property
     def min_obstacle_distance(self) -> np.ndarray:

@@ -233,13 +233,13 @@ def show(
     say, log = outputs.say, reader.path
     shot: tuple[Path, Path] | None = None  # the file a screenshot is taken of, and the PNG
     if png is not None:
-        outputs.rrd = outputs.rrd or Path(log).with_suffix(".rrd")
+        outputs.rrd = outputs.rrd or log.with_suffix(".rrd")
         shot = (outputs.rrd, png)
     elif not outputs.any():
         if has_display():
             outputs.spawn = True
         else:
-            outputs.rrd = Path(log).with_suffix(".rrd")
+            outputs.rrd = log.with_suffix(".rrd")
 
     def done(result: ConvertResult) -> None:
         say(
