@@ -149,7 +149,10 @@ class AgentProcess:
         self.stats_every = max(1, round(STATS_PERIOD / cfg.world.dt))
         self.lockstep = spec.clock == "lockstep"
         self.cmd_sent = 0  # for stats: a log's cmd count must match it
-        self.msgs_in = 0  # senses and goals the transport delivered (broadcasts: Cells.received)
+        # What the transport delivered, each counted by the one thread that takes it: senses
+        # (the sense reader, or zenoh's thread), goals (the node's thread); broadcasts: Cells.received.
+        self.senses_in = 0
+        self.goals_in = 0
         self.cpu_at_tick0: float | None = None  # CPU time when the first sense came: the ticks' own is what follows
         self.last_tick = -1
         # Declared before the first tick, not in it (stats go out at tick 0, in every agent at once).
@@ -184,7 +187,7 @@ class AgentProcess:
         return 0
 
     def on_sense_payload(self, payload: bytes) -> None:
-        self.msgs_in += 1
+        self.senses_in += 1
         sense = self.bus.decode(Sense, payload)
         if sense is not None:
             self.on_sense(sense)
@@ -219,7 +222,7 @@ class AgentProcess:
         )
 
     def on_goal(self, payload: bytes) -> None:
-        self.msgs_in += 1
+        self.goals_in += 1
         goal = self.bus.decode(Goal, payload)
         if goal is not None:
             with self.lock:
@@ -259,7 +262,7 @@ class AgentProcess:
             "radio_timeouts": cells.timeouts if cells is not None else 0,
             "cells": len(cells.subs) if cells is not None else 0,
             "cmd_sent": self.cmd_sent,
-            "msgs_in": self.msgs_in + (cells.received if cells is not None else 0),
+            "msgs_in": self.senses_in + self.goals_in + (cells.received if cells is not None else 0),
             "cpu_s": round(time.process_time(), 4),
             "tick_cpu_s": round(time.process_time() - self.cpu_at_tick0, 4) if self.cpu_at_tick0 is not None else 0.0,
         }
