@@ -126,17 +126,16 @@ class ScalarMedium(Medium):
 
     def open_tick(self, tick, in_range):
         super().open_tick(tick, in_range)
-        for by_sender in self.judging.values():
-            for sender, msg in by_sender.items():
+        for offer in self.offers:
+            for sender, msg in offer.by_sender.items():
                 self.scalar[sender].sent(msg)
 
     def deliver(self, senses):
         for sense in senses:
             heard = []
-            for t, by_sender in self.judging.items():
-                reach = self.reach.get(t)
-                senders = sense.in_range if reach is None else reach.of(sense.id)
-                heard.extend(by_sender[s] for s in senders if s in by_sender)
+            for offer in self.offers:
+                senders = sense.in_range if offer.links is None else offer.links.of(sense.id)
+                heard.extend(offer.by_sender[s] for s in senders if s in offer.by_sender)
             sense.nbr = self.scalar[sense.id].step(self.tick, sense.x, sense.y, sense.in_range, heard)
 
     def set(self, key, value):
@@ -212,9 +211,9 @@ def test_a_long_queue_with_silent_receivers_delivers_what_the_scalar_radios_deli
         for medium in (fast, slow):
             medium.open_tick(tick, links(within))
         alive = [i for i in range(n) if not (i == 1 and 90 <= tick < 150) and not (i == 2 and tick % 7 == 3)]
-        senses = [Sense(tick, tick * 0.05, i, 0.0, 0.0, 0, 0, 0, [], [], []) for i in alive]
-        for sense in senses:
-            sense.in_range = np.flatnonzero(within[sense.id]).tolist()
+        senses = [
+            Sense(tick, tick * 0.05, i, 0.0, 0.0, 0, 0, 0, [], [], np.flatnonzero(within[i]).tolist()) for i in alive
+        ]
         twins = [dataclasses.replace(sense) for sense in senses]
         fast.deliver(senses)
         slow.deliver(twins)

@@ -14,8 +14,6 @@ messages at the same ticks and count the same drops; the medium's radios never o
 
 from __future__ import annotations
 
-import numpy as np
-
 from swarmrt.core.channel import MEMORY, broadcast_period, radio_stats
 from swarmrt.core.messages import Nbr, Sense
 from swarmrt.core.physics import RadioLinks
@@ -36,7 +34,7 @@ class Medium:
         self.last_carried = [-1] * n  # the tick of each sender's last carried broadcast
         self.tick = -1  # the open tick, and the broadcasts its senses are judged from
         self.links = RadioLinks.none(n)  # the world's radio links at tick - 1
-        self.judging: dict[int, dict[int, Nbr]] = {}
+        self.offers: list[Offer] = []  # the broadcasts carried before the open tick, to judge at it
         self.carried = 0
         self.refused = 0  # broadcasts not the sender's own, for a tick to come, or repeated
         self.changes = 0
@@ -59,18 +57,18 @@ class Medium:
             while len(self.reach) > MEMORY:
                 del self.reach[next(iter(self.reach))]
         self.tick, self.links = tick, in_range
-        self.judging = {t: self.air.pop(t) for t in sorted(t for t in self.air if t < tick)}
-        for t, by_sender in self.judging.items():  # for the range count of its own broadcast
-            self.radios.sent(np.fromiter(by_sender, dtype=np.int64, count=len(by_sender)), t)
+        self.offers = [Offer(t, self.air.pop(t), self.reach.get(t)) for t in sorted(t for t in self.air if t < tick)]
+        for offer in self.offers:  # for the range count of its own broadcast
+            self.radios.sent(offer)
 
     def deliver(self, senses: list[Sense]) -> None:
         """Put in every sense of the open tick the broadcasts due at its receiver.
 
         Touches only the receivers' radios, never what `carry` touches, so the world can
         judge while commands keep coming in."""
-        offers = [Offer(t, by_sender, self.reach.get(t)) for t, by_sender in self.judging.items()]
         ids = [s.id for s in senses]
-        due, bounds = self.radios.step(self.tick, ids, [s.x for s in senses], [s.y for s in senses], self.links, offers)
+        xs, ys = [s.x for s in senses], [s.y for s in senses]
+        due, bounds = self.radios.step(self.tick, ids, xs, ys, self.links, self.offers)
         for sense, r in zip(senses, ids):
             sense.nbr = due[bounds[r] : bounds[r + 1]]
 

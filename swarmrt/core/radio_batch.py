@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -229,6 +229,10 @@ class Offer:
     tick: int
     by_sender: dict[int, Nbr]
     links: RadioLinks | None
+    senders: np.ndarray = field(init=False)  # int64, `by_sender`'s keys in its order
+
+    def __post_init__(self) -> None:
+        self.senders = np.fromiter(self.by_sender, dtype=np.int64, count=len(self.by_sender))
 
 
 @dataclass
@@ -272,11 +276,11 @@ class Radios:
         """`Radio.set` for every receiver (ValueError if not allowed)."""
         self.comms = validated_comms(self.comms, key, value)
 
-    def sent(self, senders: np.ndarray, tick: int) -> None:
-        """`Radio.sent` for each of `senders`, who broadcast at `tick`."""
+    def sent(self, offer: Offer) -> None:
+        """`Radio.sent` for each sender of `offer`, who broadcast at its tick."""
         before, last = self.sent_ticks
-        before[senders] = last[senders]
-        last[senders] = tick
+        before[offer.senders] = last[offer.senders]
+        last[offer.senders] = offer.tick
 
     @property
     def in_flight(self) -> int:
@@ -314,8 +318,7 @@ class Radios:
 
     def _offer(self, comms: CommsSection, tick: int, offer: Offer, now: _Stepped, links: RadioLinks) -> None:
         """`Radio.offer` of one tick's broadcasts to every stepping receiver in range of their sender."""
-        n, t, c, by_sender = self.n, offer.tick, self.counters, offer.by_sender
-        senders = np.fromiter(by_sender, dtype=np.int64, count=len(by_sender))
+        n, t, c, by_sender, senders = self.n, offer.tick, self.counters, offer.by_sender, offer.senders
         heard = offer.links if offer.links is not None else links
         rec, snd = self._entries(heard)[1], heard.ids
         if not (now.everyone and len(senders) == n):  # else every entry is a stepping receiver's, from a sender
