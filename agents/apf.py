@@ -555,8 +555,9 @@ def forces(
     sight: Sight | None,
 ) -> tuple[tuple[float, float], Memory]:
     """Sum of every term, toward the goal and slot points `steer_goal` gives, with what
-    escape = "auto" sees (None otherwise); returns (force, memory). A term whose gain is zero (or that has nothing to act on) is 0.0
-    without being called, and is still added, so the sum is the same floats."""
+    escape = "auto" sees (None otherwise); returns (force, memory). A term whose gain is
+    zero (or that has nothing to act on) is 0.0 without being called, and is still added,
+    so the sum is the same floats."""
     (ex, ey), suspend, mem = escape_force(gains, body, k, goal, mem, sight)
     if suspend == "field":
         dx, dy = damping_force(gains, k.vx, k.vy)

@@ -70,13 +70,12 @@ def recall(near: Near, body: Body, k: Knowledge, static: tuple[Point, ...] | Non
     """
     reach2, x0, y0 = NEAR * NEAR, k.x, k.y
     points = k.obstacle_points if static is None else static
-    if not near:
-        for x, y in points:
-            if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2:
-                break
-        else:
-            return near  # nothing near, as before: the same (empty) memory
-    fresh = [(x, y) for x, y in points if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2]
+    fresh = []
+    for x, y in points:  # a loop, not a comprehension: most ticks append nothing, and it costs less
+        if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2:
+            fresh.append((x, y))
+    if not near and not fresh:
+        return near  # nothing near, as before: the same (empty) memory
     if static is None and fresh and k.neighbours:
         fresh = list(unexplained_points(fresh, k.neighbours, k.tick, body.dt, body.radius))
     out: Near = {}

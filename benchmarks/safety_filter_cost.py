@@ -58,9 +58,8 @@ def main() -> None:
     filtered(on, recorded)
     for _ in range(args.pairs):
         with_filter, without = filtered(on, None), unfiltered_on(off, recorded)
-        print(
-            f"with the filter {with_filter:.3f} ms/tick, without on the same states {without:.3f}: {(with_filter / without - 1) * 100:+.1f} %"
-        )
+        change = (with_filter / without - 1) * 100
+        print(f"with the filter {with_filter:.3f} ms/tick, without on the same states {without:.3f}: {change:+.1f} %")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ neighbours kept while unchanged (swarmrt.core.onboard)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import pickle
 
@@ -43,6 +44,12 @@ def brain(sensor: str = "ir_ring") -> Onboard:
     return Onboard(cfg, 1)
 
 
+@functools.cache
+def reader(sensor: str) -> Onboard:
+    """A brain for `readings` alone (which changes nothing on it), loaded once per sensor."""
+    return brain(sensor)
+
+
 def reference_readings(b: Onboard, s: Sense):
     """Onboard.readings as first written: one loop over the rays."""
     radius = b.body.radius
@@ -66,7 +73,7 @@ ranges = st.lists(st.one_of(st.just(INF), st.floats(0.0, 1.0)), min_size=0, max_
 @settings(max_examples=200, deadline=None)
 @given(ranges, st.floats(-math.pi, math.pi), st.sampled_from(["ir_ring", "range_bearing"]))
 def test_readings_are_the_floats_of_one_loop_over_the_rays(rs, theta, sensor):
-    b = brain(sensor)
+    b = reader(sensor)
     bearings = [2.0 * math.pi * i / max(len(rs), 1) for i in range(len(rs))]
     s = Sense(5, 0.25, 1, 2.0, 3.0, theta, 0.0, 0.0, rs, bearings, [])
     assert b.readings(s) == reference_readings(b, s)
