@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from swarmrt.config.world import parse_world
-from swarmrt.core import grid
+from swarmrt.core import geometry, grid, physics
 from swarmrt.core.geometry import Obstacles, nearest_bodies, wall_rectangle, wrap_angle
 from swarmrt.core.grid import CellLists, canonical
 from swarmrt.core.messages import Cmd, encode
@@ -31,13 +31,17 @@ NO_NOISE_RNG = np.random.default_rng(0)
 
 @contextlib.contextmanager
 def broad_phase(small: int):
-    """Run with grid.SMALL = small: 0 always uses the cells, a huge value never does."""
-    saved = grid.SMALL
+    """Run with grid.SMALL = small: 0 always uses the cells (and so do the small-swarm paths'
+    queries, ray casts, surface distances and neighbour searches that otherwise test every
+    pair at once), a huge value never does."""
+    saved = grid.SMALL, geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS
     grid.SMALL = small
+    if not small:
+        geometry._DENSE_PAIRS = geometry._DENSE_SURFACE = physics.DENSE_PAIRS = 0
     try:
         yield
     finally:
-        grid.SMALL = saved
+        grid.SMALL, geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS = saved
 
 
 MODES = (0, 10**12)  # through the grid; every pair a candidate

@@ -2,13 +2,12 @@
 pair tested at once, the early answer of a contact search with nothing near and the
 integration of a swarm whose bodies all move give the floats the general paths give.
 
-Each is forced off (the dense thresholds and grid.SMALL at 0) and on, and compared bit for
-bit; the ray casts and surface distances also with the scalar reference.
+Each is forced off (broad_phase(0): the dense thresholds and grid.SMALL at 0) and on, and
+compared bit for bit; the ray casts and surface distances also with the scalar reference.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import math
 from pathlib import Path
@@ -17,25 +16,14 @@ import numpy as np
 import scalar_reference as ref
 from hypothesis import given
 from hypothesis import strategies as st
-from test_broad_phase import EXAMPLES, coordinate, reaches, worlds
+from test_broad_phase import EXAMPLES, broad_phase, coordinate, reaches, worlds
 
 from swarmrt.config.world import load_world
-from swarmrt.core import geometry, grid, physics
+from swarmrt.core import geometry
 from swarmrt.core.messages import Cmd, encode
 from swarmrt.core.physics import BodyLimits, BodyState, Neighbours, integrate
 from swarmrt.core.sensing import ring_bearings
 from swarmrt.core.world_model import WorldModel
-
-
-@contextlib.contextmanager
-def general_paths():
-    """Run with the small-swarm paths off: ray casts and neighbour searches through the grid."""
-    saved = geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL
-    geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL = 0, 0, 0, 0
-    try:
-        yield
-    finally:
-        geometry._DENSE_PAIRS, geometry._DENSE_SURFACE, physics.DENSE_PAIRS, grid.SMALL = saved
 
 
 def same_bits(a: np.ndarray, b: np.ndarray) -> bool:
@@ -50,7 +38,7 @@ def test_dense_ray_casts_equal_the_sparse_ones_and_the_reference(world, max_rang
     self_index = np.arange(len(pos)) if own else None
     dense_bodies = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, self_index)
     dense_alone = obstacles.cast_rays(pos, angles, max_range)
-    with general_paths():
+    with broad_phase(0):
         sparse_bodies = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, self_index)
         sparse_alone = obstacles.cast_rays(pos, angles, max_range)
     assert same_bits(dense_bodies, sparse_bodies)
@@ -72,7 +60,7 @@ def test_dense_ray_casts_take_the_given_body_pairs_as_the_sparse_ones_do(world, 
     keep = np.random.default_rng(seed).random(len(i)) < 0.7
     pairs = i[keep], j[keep]
     dense = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, np.arange(len(pos)), pairs)
-    with general_paths():
+    with broad_phase(0):
         sparse = obstacles.cast_rays(pos, angles, max_range, pos, body_radius, np.arange(len(pos)), pairs)
     assert same_bits(dense, sparse)
 
@@ -89,7 +77,7 @@ def test_a_dense_ray_cast_with_nothing_in_reach_misses_on_every_ray():
 def test_dense_surface_distances_equal_the_sparse_ones_and_the_reference(world, max_range):
     obstacles, pos, _ = world
     distance, closest = obstacles.surface_distance(pos, max_range)
-    with general_paths():
+    with broad_phase(0):
         sparse_distance, sparse_closest = obstacles.surface_distance(pos, max_range)
     assert same_bits(distance, sparse_distance)
     assert same_bits(closest, sparse_closest)
@@ -148,5 +136,5 @@ def world_hash(world_file: str, agents: int, ticks: int) -> str:
 def test_a_small_swarm_senses_and_moves_as_through_the_general_paths():
     for world_file, agents in (("corridor.toml", 8), ("robots/kilobot.toml", 6)):
         fast = world_hash(world_file, agents, 40)
-        with general_paths():
+        with broad_phase(0):
             assert world_hash(world_file, agents, 40) == fast

@@ -470,8 +470,7 @@ class Obstacles:
         rays, so every operation runs along contiguous rows."""
         per_origin = ux.shape[1]
         ox, oy = origins[:, 0, None], origins[:, 1, None]
-        ray_oy = origins[:, 1].repeat(per_origin)
-        along = origins[:, 0].repeat(per_origin), ray_oy, ux.ravel(), uy.ravel()
+        along = origins[:, 0].repeat(per_origin), origins[:, 1].repeat(per_origin), ux.ravel(), uy.ravel()
         meets = self._grid(max_range).meets(origins, max_range)
         hits = []
         discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index, body_pairs)
