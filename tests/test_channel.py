@@ -12,7 +12,6 @@ import os
 import random
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -30,8 +29,9 @@ from swarmrt.core.channel import (
     link_uniform,
     validated_comms,
 )
-from swarmrt.core.messages import Nbr, encode
+from swarmrt.core.messages import Nbr, Stats, decode, encode
 from swarmrt.core.schema import CommsSection
+from swarmrt.transport.bus import Bus
 
 DT = 0.05
 
@@ -457,7 +457,18 @@ def test_ctl_set_changes_the_channel_live(tmp_path, transport):
         control = tmp_path / run_id / "control.json"
         wait_until(control.exists, 60, "the run's control.json")
         assert os.stat(control).st_mode & 0o777 == 0o600
-        time.sleep(2.0)  # let it run with a clean channel first (the run takes 10 s of wall time)
+        # A clean channel first: live stats (the world's with the medium, the agents' radios'
+        # with the direct transport) count a delivered broadcast.
+        delivered: list[int] = []
+        bus = Bus.client(run_id, [json.loads(control.read_text())["endpoint"]])
+        try:
+            bus.subscribe(
+                bus.keys.stats_all,
+                lambda key, payload: delivered.append(decode(Stats, payload).counters.get("nbr_delivered", 0)),
+            )
+            wait_until(lambda: any(delivered), 30, "live stats to count a delivered broadcast")
+        finally:
+            bus.close()
 
         def ctl(*args):
             return subprocess.run(
