@@ -41,7 +41,6 @@ WALL_CLOCK = ("wall_time", "rtf", "startup_s")  # how long a run took: the one t
 # The parallel-sweep tests' grid: 2 durations x 2 seeds of 5 agents over a lossy radio; with two
 # at a time, the short run of a pair finishes while the long one (first in the plan) still goes.
 SMALL_SWEEP = ["--loss", "0.5", "--param", "world.duration=20,4", "--seeds", "2", "--agents", "5"]
-SMALL_SWEEP += ["--backend", "inprocess"]
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -69,7 +68,7 @@ def sweep_cmd(out: Path, jobs: int) -> list[str]:
 def small_sweep(out: Path) -> Experiment:
     """The experiment SMALL_SWEEP is."""
     grid = {"comms.loss": "0.5", "world.duration": "20,4"}
-    return build_experiment(CORRIDOR, grid, seeds="2", agents=5, backend="inprocess", out=out)
+    return build_experiment(CORRIDOR, grid, seeds="2", agents=5, out=out)
 
 
 def tagged_pids(tag: str) -> list[int]:
@@ -138,6 +137,7 @@ def test_the_loss_latency_launch_file_is_a_valid_sweep():
     assert len(plan_runs(exp)) == 36
     assert "mission.kind=follow_leader" in exp.sets and exp.agents == 8
     assert exp.viz == "none" and exp.record is True and exp.until_reached is False
+    assert exp.backend == "inprocess"  # the default: the same lockstep results as distributed, faster
 
 
 def test_the_command_line_adds_to_an_experiment_file(tmp_path):
@@ -270,6 +270,8 @@ def test_a_tiny_real_sweep_writes_tables_and_plots(tmp_path):
         "5",
         "--duration",
         "3",
+        "--backend",
+        "distributed",  # the other tests sweep in process (the default)
         "--out",
         str(out),
     ]

@@ -169,7 +169,13 @@ def experiment(
         ),
     ] = None,
     out: Annotated[Optional[Path], typer.Option(help="Folder for runs, results.csv, summary.csv and plots.")] = None,
-    backend: Annotated[Optional[str], typer.Option(help="distributed (one process per agent) or inprocess.")] = None,
+    backend: Annotated[
+        Optional[str],
+        typer.Option(
+            help="inprocess (default: one process per run, no bus, identical lockstep results) or distributed (one process per agent over Zenoh).",
+            show_default=False,
+        ),
+    ] = None,
     run_timeout: Annotated[
         Optional[float], typer.Option(help="Wall seconds before a run is stopped and counted as failed.")
     ] = None,

@@ -62,7 +62,7 @@ class ExperimentSection:
     duration: float | None = opt(None, check=positive)
     set: tuple[str, ...] = ()
     jobs: int | None = opt(None, check=positive_int)  # default: default_jobs()
-    backend: str = opt("distributed", choices=BACKENDS)
+    backend: str = opt("inprocess", choices=BACKENDS)  # lockstep truth is the same, runs several times faster
     run_timeout: float = opt(1800.0, check=positive)
     out: str | None = None
     name: str | None = None
@@ -78,7 +78,7 @@ class Experiment:
     duration: float | None = None
     sets: list[str] = field(default_factory=list)
     jobs: int = field(default_factory=default_jobs)
-    backend: str = "distributed"
+    backend: str = "inprocess"
     run_timeout: float = 1800.0
     record: bool = True
     until_reached: bool = False
