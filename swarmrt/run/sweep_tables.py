@@ -10,6 +10,7 @@ settings, its summary flattened (`messages.dropped.loss`, ...), and `delivered_r
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from pathlib import Path
 
@@ -111,22 +112,30 @@ def delivered_ratio(summary: dict) -> float | None:
     return msgs.get("nbr_delivered", 0) / judged if judged else None
 
 
+@functools.lru_cache(maxsize=4096)
+def run_settings(world: Path, sets: tuple[str, ...], agents, duration, seed: int) -> tuple[dict, float | None] | None:
+    """(the effective settings a run's row reports, its configured delivery ratio), or None
+    for a world that does not load. Cached: the tables are written after every run, and
+    loading each run's world again for every row cost ~5 ms apiece (0.2 s a write at 36 runs)."""
+    try:
+        cfg = load_world(world, sets, agents=agents, duration=duration, seed=seed)
+    except ConfigError:
+        return None
+    settings = {f"comms.{k}": getattr(cfg.comms, k) for k in COMMS_KEYS}
+    settings.update({"mission.kind": cfg.mission.kind, "agents.count": cfg.agents.count})
+    settings["world.duration"] = cfg.world.duration
+    lossy = cfg.comms.loss_model in ("bernoulli", "gilbert_elliott")
+    return settings, 1.0 - cfg.comms.loss if lossy else None
+
+
 def result_row(exp: Experiment, plan: RunPlan, summary: dict | None, error: str | None) -> dict:
     row: dict = {"run_id": plan.run_id, "status": "ok" if summary else "failed", "seed": plan.seed}
     row.update(dict(plan.params))
-    try:
-        cfg = load_world(
-            exp.world, [*exp.sets, *plan.param_sets], agents=exp.agents, duration=exp.duration, seed=plan.seed
-        )
-        for k in COMMS_KEYS:
-            row.setdefault(f"comms.{k}", getattr(cfg.comms, k))
-        row.setdefault("mission.kind", cfg.mission.kind)
-        row.setdefault("agents.count", cfg.agents.count)
-        row.setdefault("world.duration", cfg.world.duration)
-        lossy = cfg.comms.loss_model in ("bernoulli", "gilbert_elliott")
-        row["configured_delivery_ratio"] = 1.0 - cfg.comms.loss if lossy else None
-    except ConfigError:
-        row["configured_delivery_ratio"] = None
+    known = run_settings(exp.world, (*exp.sets, *plan.param_sets), exp.agents, exp.duration, plan.seed)
+    if known is not None:
+        for k, v in known[0].items():
+            row.setdefault(k, v)
+    row["configured_delivery_ratio"] = known[1] if known is not None else None
     if summary:
         row["delivered_ratio"] = delivered_ratio(summary)
         row["formation_error"] = formation_error(summary)
