@@ -43,6 +43,7 @@ RUN_PRELOAD = [
     "swarmrt.run.launching",
     "swarmrt.run.inprocess",
     "swarmrt.tools.log_writer",
+    "mcap.writer",  # imported by the LogWriter when a run opens its log, ~20 ms a run
     "agents.apf",
 ]
 
