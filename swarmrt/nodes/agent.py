@@ -147,6 +147,9 @@ class AgentProcess:
         direct = self.radio_on and cfg.comms.transport == "direct"
         self.cells = Cells(self.node, self.brain, self.lock, cfg) if direct else None
         self.stats_every = max(1, round(STATS_PERIOD / cfg.world.dt))
+        # Each agent reports at its own phase of the period: all at once, 200 agents' stats
+        # arrived together at the recorder and the supervisor every period, on top of a tick.
+        self.stats_phase = self.id % self.stats_every
         self.lockstep = spec.clock == "lockstep"
         self.cmd_sent = 0  # for stats: a log's cmd count must match it
         # What the transport delivered, each counted by the one thread that takes it: senses
@@ -250,7 +253,7 @@ class AgentProcess:
         self.cmd_sent += 1
         if note:
             self.node.emit(Event(sense.tick, sense.t, note, f"agent/{self.id}", "info", {"id": self.id}))
-        if sense.tick % self.stats_every == 0:
+        if sense.tick % self.stats_every == self.stats_phase:
             self.publish_stats(final=False)
 
     def publish_stats(self, final: bool) -> None:
