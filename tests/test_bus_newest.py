@@ -46,4 +46,4 @@ def test_a_busy_reader_gets_only_the_newest_of_what_queued(buses):
     wait_until(lambda: b"queued 4" in got, 5, "the newest sample")
     assert [p for p in got if p != b"probe"] == [b"first", b"queued 4"]
     reader.undeclare(handle)
-    assert not handle._thread.is_alive()
+    assert not [t for t in threading.enumerate() if t.name == "newest"]  # undeclared, its reader thread ended

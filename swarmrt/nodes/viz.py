@@ -161,7 +161,8 @@ def main(
     png: Path | None = None,
     at_tick: int | None = None,
 ) -> int:
-    """The `swarmrt viz` command: a log (`log`, opened by the caller) or a live run to the chosen outputs."""
+    """The `swarmrt viz` command: a log (`log`, opened by the caller) or a live run to the chosen outputs
+    (the caller checked the options: `png` comes with a `log`)."""
     say = Outputs().say
 
     def on_term(signum, frame):
@@ -170,8 +171,6 @@ def main(
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started in the background
     outputs = Outputs(rrd=rrd, spawn=spawn, web=web, web_port=web_port, grpc_port=grpc_port)
-    if png is not None and log is None:
-        raise ValueError("--screenshot needs --from LOG")
     if log is not None:
         return rerun_log.show(log, outputs, ir=ir, links=links, png=png, at_tick=at_tick)
     if not connect:
