@@ -38,6 +38,7 @@ STOP_WAIT = 10.0  # s for an interrupted run to write its summary and leave
 RUN_PRELOAD = [
     "swarmrt.transport.process",  # first: the forkserver dies with this process (see its PRELOAD)
     "numpy",
+    "numpy.random",  # numpy imports it on first use (a run's first stall): ~12 ms
     "zenoh",
     "swarmrt.cli.app",
     "swarmrt.run.launching",

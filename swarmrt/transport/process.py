@@ -39,6 +39,7 @@ PRELOAD = [
     "swarmrt.transport.process",
     "zenoh",
     "numpy",
+    "numpy.random",  # numpy imports it on first use: ~12 ms of CPU in each agent at its first stall
     "msgspec",
     "swarmrt.transport.bus",
     "swarmrt.core.messages",
