@@ -24,11 +24,12 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from agents import drive, gap, safety
+from agents import apf_batch, drive, gap, safety
 from agents.interface import (
     ESCAPE_STREAM,
     Body,
@@ -51,6 +52,7 @@ CURVE = 0.05  # rad a wall follow turns per tick where its boundary ended
 BODY_AHEAD = 0.7  # m: a wall follow goes round bodies this close ahead of it (escape = "auto")
 LOOK_EVERY = 2  # ticks between looks for a passage toward the goal (escape = "auto")
 LOOK_AFTER = 1 / 3  # of a stall window without progress, after which an agent looks for a passage
+BATCH_MIN = 128  # agents below which control_batch decides them one by one (the arrays cost more)
 
 
 @dataclass(frozen=True)
@@ -555,39 +557,73 @@ def forces(
     sight: Sight | None,
 ) -> tuple[tuple[float, float], Memory]:
     """Sum of every term, toward the goal and slot points `steer_goal` gives, with what
-    escape = "auto" sees (None otherwise); returns (force, memory). A term whose gain is
-    zero (or that has nothing to act on) is 0.0 without being called, and is still added,
-    so the sum is the same floats."""
-    (ex, ey), suspend, mem = escape_force(gains, body, k, goal, mem, sight)
+    escape = "auto" sees (None otherwise); returns (force, memory)."""
+    escape, suspend, mem = escape_force(gains, body, k, goal, mem, sight)
+    return field_force(gains, body, k, goal, slot, escape, suspend), mem
+
+
+def field_force(
+    gains: ControllerGains,
+    body: Body | None,
+    k: Knowledge,
+    goal: tuple[float, float] | None,
+    slot: tuple[float, float] | None,
+    escape: tuple[float, float],
+    suspend: str,
+) -> tuple[float, float]:
+    """Sum of every term with the escape's force and what it suspends (`escape_force`). A
+    term whose gain is zero (or that has nothing to act on) is 0.0 without being called,
+    and is still added, so the sum is the same floats (`control_batch` adds them so too)."""
+    ex, ey = escape
     if suspend == "field":
         dx, dy = damping_force(gains, k.vx, k.vy)
-        return (ex + dx, ey + dy), mem
-    if goal is not None and not suspend:
-        gx, gy = goal_force(gains, k.x, k.y, goal)
-    elif k.mission == "flock" and goal is None:
-        # No migration goal: the flock cruises; the goal gain becomes the urge to move
-        # along the heading, so alignment has something to align.
-        gx, gy = gains.k_goal * math.cos(k.theta), gains.k_goal * math.sin(k.theta)
-    else:
-        gx, gy = 0.0, 0.0
+        return ex + dx, ey + dy
+    gx, gy = pull(gains, k, goal, suspend)
     x, y, neighbours = k.x, k.y, k.neighbours
     ox, oy = obstacle_force(gains, x, y, k.obstacle_points) if k.obstacle_points else (0.0, 0.0)
     ax, ay = agent_force(gains, x, y, neighbours) if neighbours else (0.0, 0.0)
     dx, dy = damping_force(gains, k.vx, k.vy)
-    if k.role != "leader" and gains.k_leader != 0.0:
-        lx, ly = leader_force(gains, x, y, heard_leader(k))
-    else:
-        lx = ly = 0.0
-    sx, sy = formation_force(gains, x, y, slot) if slot is not None else (0.0, 0.0)
-    if neighbours and (gains.k_cohesion != 0.0 or gains.k_align != 0.0):
-        cx, cy = cohesion_force(gains, x, y, neighbours)
-        vx, vy = alignment_force(gains, k.vx, k.vy, neighbours)
-    else:
-        cx = cy = vx = vy = 0.0
+    (lx, ly), (sx, sy), (cx, cy), (vx, vy) = company_forces(gains, k, slot)
     wx, wy = wander_force(gains, body, k) if body is not None and gains.k_wander != 0.0 else (0.0, 0.0)
     fx = gx + ox + ax + dx + lx + sx + cx + vx + ex + wx
     fy = gy + oy + ay + dy + ly + sy + cy + vy + ey + wy
-    return (fx, fy), mem
+    return fx, fy
+
+
+def pull(gains: ControllerGains, k: Knowledge, goal: tuple[float, float] | None, suspend: str) -> tuple[float, float]:
+    """The goal's pull, unless the escape suspends it; with no migration goal a flock
+    cruises: the goal gain becomes the urge to move along the heading, so alignment has
+    something to align."""
+    if goal is not None and not suspend:
+        return goal_force(gains, k.x, k.y, goal)
+    if k.mission == "flock" and goal is None:
+        return gains.k_goal * math.cos(k.theta), gains.k_goal * math.sin(k.theta)
+    return 0.0, 0.0
+
+
+NO_COMPANY = ((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+
+
+def company_forces(
+    gains: ControllerGains, k: Knowledge, slot: tuple[float, float] | None
+) -> tuple[tuple[float, float], ...]:
+    """The terms of the others, in the order they are added: the leader spring, the
+    formation slot, cohesion and alignment (NO_COMPANY when none acts)."""
+    leads = k.role != "leader" and gains.k_leader != 0.0
+    flocks = bool(k.neighbours) and (gains.k_cohesion != 0.0 or gains.k_align != 0.0)
+    if not leads and slot is None and not flocks:
+        return NO_COMPANY
+    x, y, neighbours = k.x, k.y, k.neighbours
+    leader = leader_force(gains, x, y, heard_leader(k)) if leads else (0.0, 0.0)
+    formation = formation_force(gains, x, y, slot) if slot is not None else (0.0, 0.0)
+    if flocks:
+        return (
+            leader,
+            formation,
+            cohesion_force(gains, x, y, neighbours),
+            alignment_force(gains, k.vx, k.vy, neighbours),
+        )
+    return leader, formation, (0.0, 0.0), (0.0, 0.0)
 
 
 def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float) -> tuple[float, float]:
@@ -608,30 +644,117 @@ def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float
     return speed, phi
 
 
-def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
+def settle(
+    gains: ControllerGains, body: Body, k: Knowledge, memory: State | None
+) -> tuple[State, str | None, tuple[float, float] | None, tuple[float, float] | None, tuple[float, float], str]:
+    """One agent's tick up to the field's terms, the steps that keep its memory: what it
+    remembers and sees, the stall detector, the escape in progress. (state, note, goal
+    and slot points, escape force, what the escape suspends)."""
     state = memory if isinstance(memory, State) else State()
     mem, near, seen = state.memory, state.near, state.seen
-    guarded, auto = safety.active(gains, body), gains.escape == "auto"
     sight = None
-    if auto:
+    if gains.escape == "auto":
         static = gap.static_returns(body, k)
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
-    if guarded:
+    if safety.active(gains, body):
         near = safety.recall(near, body, k, sight.static if sight is not None else None)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
     mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight)
-    (fx, fy), mem = forces(gains, k, mem, body, goal, slot, sight)
+    escape, suspend, mem = escape_force(gains, body, k, goal, mem, sight)
     if mem is not state.memory or near is not state.near or seen is not state.seen:
         state = State(mem, near, seen)
+    return state, note, goal, slot, escape, suspend
+
+
+def command(gains: ControllerGains, body: Body, k: Knowledge, near: safety.Near, fx: float, fy: float):
+    """The body's command for the force: the car steers toward it, the differential drive
+    drives along it, the double integrator takes it as acceleration (at most max_accel);
+    the safety filter has the last word."""
     if body.model == "unicycle":
         speed, phi = steer(gains, body, k, fx, fy)
-        return Command(safety.filter_car(gains, body, k, near, speed, phi, CREEP * body.max_speed), note), state
+        return safety.filter_car(gains, body, k, near, speed, phi, CREEP * body.max_speed)
     if body.model == "differential_drive":  # speed k_v |F| with the damping undone: a kinematic body
         ux, uy, k_v = fx + gains.k_damp * k.vx, fy + gains.k_damp * k.vy, 1.0 / max(gains.k_damp, 1e-9)
-        return Command(drive.command(body, k.theta, ux, uy, k_v, gains.k_steer), note), state
+        return drive.command(body, k.theta, ux, uy, k_v, gains.k_steer)
     norm = math.hypot(fx, fy)
     if norm > body.max_accel:
         fx, fy = fx * body.max_accel / norm, fy * body.max_accel / norm
-    return Command(safety.filter_accel(gains, body, k, near, (fx, fy)), note), state
+    return safety.filter_accel(gains, body, k, near, (fx, fy))
+
+
+def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
+    state, note, goal, slot, escape, suspend = settle(gains, body, k, memory)
+    fx, fy = field_force(gains, body, k, goal, slot, escape, suspend)
+    return Command(command(gains, body, k, state.near, fx, fy), note), state
+
+
+def control_batch(
+    gains: ControllerGains, body: Body, knowledges: Sequence[Knowledge], memories: Sequence[State | None]
+) -> list[tuple[Command, State]]:
+    """`control` of many agents that share gains and body: [control(gains, body, k, m) for
+    k, m in zip(knowledges, memories)] to the bit. The steps that keep a memory run agent
+    by agent (`settle`); the force's terms over sensed points and neighbours, the clip
+    and the safety filter's common question run for all at once in arrays
+    (agents.apf_batch); only the agents whose command a barrier breaks go through the
+    filter's quadratic program."""
+    if len(knowledges) < BATCH_MIN:
+        return [control(gains, body, k, m) for k, m in zip(knowledges, memories)]
+    settled = [settle(gains, body, k, m) for k, m in zip(knowledges, memories)]
+    states = [s[0] for s in settled]
+    accel = body.model not in ("unicycle", "differential_drive")
+    guarded = accel and safety.active(gains, body)
+    swarm = apf_batch.Swarm(
+        knowledges,
+        [safety.sensed(k, st.near) if st.near else k.obstacle_points for k, st in zip(knowledges, states)]
+        if guarded
+        else [k.obstacle_points for k in knowledges],
+    )
+    fx, fy = field_forces(gains, body, knowledges, settled, swarm)
+    if not accel:
+        u = [
+            command(gains, body, k, st.near, x, y) for k, st, x, y in zip(knowledges, states, fx.tolist(), fy.tolist())
+        ]
+    else:
+        norm = apf_batch.hypot(fx, fy)
+        with np.errstate(invalid="ignore"):
+            over = norm > body.max_accel
+            ux = np.where(over, fx * body.max_accel / norm, fx)
+            uy = np.where(over, fy * body.max_accel / norm, fy)
+        u = list(zip(ux.tolist(), uy.tolist()))
+        if guarded:
+            for i in np.flatnonzero(apf_batch.breaks(gains, body, swarm, ux, uy)).tolist():
+                u[i] = safety.closest_kept(gains, body, knowledges[i], states[i].near, u[i])
+    return [(Command(ui, s[1]), s[0]) for ui, s in zip(u, settled)]
+
+
+def field_forces(
+    gains: ControllerGains, body: Body, knowledges: Sequence[Knowledge], settled: list, swarm: apf_batch.Swarm
+) -> tuple[np.ndarray, np.ndarray]:
+    """`field_force` of every agent, from what `settle` gave each: the terms added in its order."""
+    _, _, goals, slots, escapes, suspends = zip(*settled)
+    n = len(knowledges)
+    pulled = [goal is not None and not s for goal, s in zip(goals, suspends)]
+    gx, gy = apf_batch.pairs(
+        [(0.0, 0.0) if p else pull(gains, k, goal, s) for k, goal, s, p in zip(knowledges, goals, suspends, pulled)]
+    )
+    if any(pulled):
+        rows = np.flatnonzero(pulled)
+        to = apf_batch.pairs([goal for goal, p in zip(goals, pulled) if p])
+        gx[rows], gy[rows] = apf_batch.goal_force(gains, swarm.x[rows], swarm.y[rows], *to)
+    ox, oy = apf_batch.obstacle_force(gains, swarm)
+    ax, ay = apf_batch.agent_force(gains, swarm)
+    dx, dy = -gains.k_damp * swarm.vx, -gains.k_damp * swarm.vy
+    if gains.k_leader == 0.0 and gains.k_cohesion == 0.0 and gains.k_align == 0.0 and slots.count(None) == n:
+        c = np.zeros((n, 4, 2))  # what company_forces gives each: NO_COMPANY
+    else:
+        c = np.array([company_forces(gains, k, slot) for k, slot in zip(knowledges, slots)])
+    ex, ey = apf_batch.pairs(escapes)
+    wx, wy = apf_batch.pairs(
+        [wander_force(gains, body, k) for k in knowledges] if gains.k_wander != 0.0 else [(0.0, 0.0)] * n
+    )
+    fx = gx + ox + ax + dx + c[:, 0, 0] + c[:, 1, 0] + c[:, 2, 0] + c[:, 3, 0] + ex + wx
+    fy = gy + oy + ay + dy + c[:, 0, 1] + c[:, 1, 1] + c[:, 2, 1] + c[:, 3, 1] + ey + wy
+    field = np.array([s == "field" for s in suspends], dtype=bool)
+    return np.where(field, ex + dx, fx), np.where(field, ey + dy, fy)

@@ -113,13 +113,15 @@ def sensed(k: Knowledge, near: Near) -> list[Point]:
     return [*k.obstacle_points, *((x, y) for x, y, t in near.values() if t != k.tick)]
 
 
-def barrier(dx: float, dy: float, wx: float, wy: float, margin: float, a: float, rate: float, share: float):
+def barrier(dx, dy, wx, wy, margin: float, a: float, rate: float, share: float, sqrt=math.sqrt, floor=max) -> tuple:
     """The constraint (n, b), n.u >= b, of the barrier on the offset (dx, dy) from a point
     with relative velocity (wx, wy): d = |offset|, n = offset / d, d' = n.w,
-    s = sqrt(2 a (d - margin)), h = s + d', b = share (-rate h - a d' / s - (|w|^2 - d'^2) / d)."""
-    d = math.sqrt(dx * dx + dy * dy)
+    s = sqrt(2 a (d - margin)), h = s + d', b = share (-rate h - a d' / s - (|w|^2 - d'^2) / d).
+    Floats, or arrays of many offsets with `sqrt` = np.sqrt and `floor` = np.maximum
+    (agents.apf_batch): the same operations in the same order, so the same floats."""
+    d = sqrt(dx * dx + dy * dy)
     closing = (dx * wx + dy * wy) / d
-    s = math.sqrt(2.0 * a * max(d - margin, X_MIN))
+    s = sqrt(2.0 * a * floor(d - margin, X_MIN))
     b = share * (-rate * (s + closing) - a * closing / s - (wx * wx + wy * wy - closing * closing) / d)
     return dx / d, dy / d, b
 
@@ -134,6 +136,16 @@ def binding_reach(w: float, margin: float, a: float, rate: float, slack: float) 
     s >= w + limit / (rate share) + sqrt(a w / rate). With s^2 = 2 a (d - margin)."""
     far = margin + ((w + slack) ** 2 + a * w / rate) / a if w > 0.0 else margin + slack * slack / (2.0 * a)
     return far * far
+
+
+def pair_reach(pair: float, pair_brake: float, rate: float, slack):
+    """binding_reach(w, ...) of a closing neighbour as the polynomial far = c0 + w (c1 + w c2):
+    (c0, c1, c2), raised by ROUNDING so that it is never below binding_reach's floats
+    (`slack` a float, or an array of one a receiver)."""
+    c0 = (pair + slack * slack / pair_brake) * ROUNDING
+    c1 = (2.0 * slack + pair_brake / rate) / pair_brake * ROUNDING
+    c2 = ROUNDING / pair_brake
+    return c0, c1, c2
 
 
 def accel_constraints(
@@ -175,11 +187,7 @@ def accel_constraints(
     pair = reach + body.radius
     pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
     receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
-    # binding_reach(w, ...) closing, as the polynomial far = c0 + w (c1 + w c2), its
-    # coefficients raised by ROUNDING so that it is never below binding_reach's floats.
-    c0 = (pair + slack * slack / pair_brake) * ROUNDING
-    c1 = (2.0 * slack + pair_brake / rate) / pair_brake * ROUNDING
-    c2 = ROUNDING / pair_brake
+    c0, c1, c2 = pair_reach(pair, pair_brake, rate, slack)
     tick, dt = k.tick, body.dt
     for nb in k.neighbours:
         nvx, nvy = nb.vx, nb.vy
@@ -216,6 +224,14 @@ def filter_accel(
         return u
     if not accel_constraints(gains, body, k, near, math.hypot(*u), kept_by=u):
         return u  # nothing binds: the nominal command, untouched
+    return closest_kept(gains, body, k, near, u)
+
+
+def closest_kept(
+    gains: ControllerGains, body: Body, k: Knowledge, near: Near, u: tuple[float, float]
+) -> tuple[float, float]:
+    """filter_accel's answer once a barrier binds `u`: the quadratic program over every
+    barrier that could bind anywhere in the disc."""
     return closest_feasible(u, accel_constraints(gains, body, k, near, body.max_accel), body.max_accel)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict, deque
+from collections.abc import Iterable, Mapping, Sequence
 
 from agents.interface import Body, Command, Knowledge, Neighbour
 from swarmrt.core.channel import Radio, broadcast_period, broadcasts_at, radio_stats
@@ -325,3 +326,44 @@ class Onboard:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""
         radio = radio_stats([self.radio]) if self.radio is not None else {}
         return {"nbr_sent": self.nbr_sent, **radio}
+
+
+def same_laws(brains: Iterable[Onboard]) -> list[list[Onboard]]:
+    """The brains grouped by what decides their commands: the same program with equal
+    params (agents may have gains of their own) and body, in the order first met."""
+    groups: list[list[Onboard]] = []
+    for brain in brains:
+        for group in groups:
+            head = group[0]
+            if brain.program is head.program and brain.params == head.params and brain.body == head.body:
+                group.append(brain)
+                break
+        else:
+            groups.append([brain])
+    return groups
+
+
+def control_together(brains: Sequence[Onboard], knowledges: Sequence[Knowledge]) -> list[Command]:
+    """`Onboard.control` of brains that share a law (`same_laws`), each for its knowledge, in
+    one call of the program's `control_batch`: the same commands and memories as one by one."""
+    head = brains[0]
+    decided = head.program.control_batch(head.params, head.body, knowledges, [b.memory for b in brains])
+    commands = []
+    for brain, (command, memory) in zip(brains, decided):
+        brain.memory = memory
+        commands.append(command)
+    return commands
+
+
+def decide_by_law(
+    laws: list[list[Onboard]], knowledges: Sequence[Knowledge], given: Mapping[int, Command] | None = None
+) -> dict[int, Command]:
+    """Every agent's command for its knowledge, by id: `given`'s where it has one (a
+    learner's), else its program's, the agents of one law (`same_laws`) decided together."""
+    commands = dict(given) if given else {}
+    known = {k.id: k for k in knowledges}
+    for law in laws:
+        brains = [b for b in law if b.id in known and b.id not in commands]
+        if brains:
+            commands.update(zip([b.id for b in brains], control_together(brains, [known[b.id] for b in brains])))
+    return commands

@@ -20,7 +20,7 @@ import importlib
 import importlib.util
 import inspect
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -53,6 +53,17 @@ class Program:
 
     def control(self, params: Any, body: Body, knowledge: Knowledge, memory: Any) -> tuple[Command, Any]:
         return self.impl.control(params, body, knowledge, memory)
+
+    def control_batch(
+        self, params: Any, body: Body, knowledges: Sequence[Knowledge], memories: Sequence[Any]
+    ) -> list[tuple[Command, Any]]:
+        """`control` of many agents with these params and body, in order: the program's own
+        `control_batch` if it has one (the same results, for all at once), else one by one."""
+        batch = getattr(self.impl, "control_batch", None)
+        if batch is not None:
+            return batch(params, body, knowledges, memories)
+        control = self.impl.control
+        return [control(params, body, k, m) for k, m in zip(knowledges, memories)]
 
 
 _LOADED: dict[str, Program] = {}

@@ -20,7 +20,7 @@ from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 
 from swarmrt.core.messages import Cmd, Goal, Nbr, Sense, decode, encode
-from swarmrt.core.onboard import Onboard, Records
+from swarmrt.core.onboard import Onboard, Records, decide_by_law, same_laws
 from swarmrt.core.schema import WorldConfig
 from swarmrt.transport.process import end_processes
 
@@ -48,6 +48,7 @@ class Brains:
         self.brains = {i: Onboard(cfg, i, records) for i in ids}
         for brain in self.brains.values():
             brain.set_goal(goal)
+        self.laws = same_laws(self.brains.values())  # the brains whose commands one control_batch decides
 
     def decide(self, goals: list[Goal], senses: list[Sense], previous: list[Nbr] | None) -> list[Decision]:
         """Every agent's decision for its sense, after the goals announced since the last
@@ -59,12 +60,12 @@ class Brains:
                 brain.set_goal(goal)
         if previous is not None:
             hear_in_range(brains, senses, previous)
+        nbrs = [brains[s.id].broadcast(s) for s in senses]
+        knowledges = [brains[s.id].know(s) for s in senses]
+        commands = decide_by_law(self.laws, knowledges)
         out = []
-        for sense in senses:
-            brain = brains[sense.id]
-            nbr = brain.broadcast(sense)
-            knowledge = brain.know(sense)
-            cmd, note = brain.act(knowledge, brain.control(knowledge))
+        for knowledge, nbr in zip(knowledges, nbrs):
+            cmd, note = brains[knowledge.id].act(knowledge, commands[knowledge.id])
             cmd.nbr = nbr
             out.append((cmd, note))
         return out

@@ -20,7 +20,7 @@ from swarmrt.core.analysis import RunAnalysis
 from swarmrt.core.medium import Medium
 from swarmrt.core.messages import Event, Nbr, Sense, Stats, Truth, encode
 from swarmrt.core.missions import Mission
-from swarmrt.core.onboard import Onboard, Records
+from swarmrt.core.onboard import Onboard, Records, decide_by_law, same_laws
 from swarmrt.core.schema import WorldConfig
 from swarmrt.core.summary import RunSummary, compose_summary
 from swarmrt.core.world_model import WorldModel
@@ -58,6 +58,7 @@ class InprocessRun:
         self.brains = [] if self.pool is not None else [Onboard(cfg, i, records) for i in range(cfg.agents.count)]
         for brain in self.brains:
             brain.set_goal(self.goal)
+        self.laws = same_laws(self.brains)  # the brains whose commands one control_batch decides
         self.on_truth: typing.Callable[[Truth], None] = lambda t: None
         self.on_event: typing.Callable[[Event], None] = lambda e: None
         self.senses: list[Sense] = []
@@ -182,13 +183,13 @@ class InprocessRun:
 
     def command(self, given: typing.Mapping[int, Command] | None = None) -> None:
         """The second half: every agent's command (its program's, unless `given` has one
-        for it), the leader's reading of their reports, the world's step."""
+        for it; the agents of one law decided together), the leader's reading of their
+        reports in id order, the world's step."""
         world, brains, spent = self.world, self.brains, self.spent
         t0 = time.perf_counter()
+        commands = decide_by_law(self.laws, self.knowledge, given)
         for sense, knowledge in zip(self.senses, self.knowledge):
-            brain = brains[sense.id]
-            command = given[sense.id] if given is not None and sense.id in given else brain.control(knowledge)
-            cmd, note = brain.act(knowledge, command)
+            cmd, note = brains[sense.id].act(knowledge, commands[sense.id])
             self.report(sense, note)
             world.command(cmd)
         spent.agents += time.perf_counter() - t0
