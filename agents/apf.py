@@ -724,7 +724,9 @@ def control_batch(
             uy = np.where(over, fy * body.max_accel / norm, fy)
         u = list(zip(ux.tolist(), uy.tolist()))
         if guarded:
-            for i in np.flatnonzero(apf_batch.breaks(gains, body, swarm, ux, uy)).tolist():
+            limit = norm.copy()  # |u|: the force's where it was not clipped
+            limit[over] = apf_batch.hypot(ux[over], uy[over])
+            for i in np.flatnonzero(apf_batch.breaks(gains, body, swarm, ux, uy, limit)).tolist():
                 u[i] = safety.closest_kept(gains, body, knowledges[i], states[i].near, u[i])
     return [(Command(ui, s[1]), s[0]) for ui, s in zip(u, settled)]
 

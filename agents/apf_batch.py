@@ -149,11 +149,13 @@ def agent_force(gains: ControllerGains, s: Swarm) -> tuple[np.ndarray, np.ndarra
         return accumulate(on, k * dx, k * dy)
 
 
-def breaks(gains: ControllerGains, body: Body, s: Swarm, ux: np.ndarray, uy: np.ndarray) -> np.ndarray:
-    """[N]: whether a barrier breaks each agent's command (ux, uy), |u| <= max_accel: that
-    `safety.accel_constraints(gains, body, k, near, |u|, kept_by=u)` is not empty. Whether
-    any breaks it does not depend on the order they are tried in, so all are tried at once."""
-    limit = hypot(ux, uy)
+def breaks(
+    gains: ControllerGains, body: Body, s: Swarm, ux: np.ndarray, uy: np.ndarray, limit: np.ndarray
+) -> np.ndarray:
+    """[N]: whether a barrier breaks each agent's command (ux, uy), |u| = limit <= max_accel
+    (math.hypot's): that `safety.accel_constraints(gains, body, k, near, limit, kept_by=u)`
+    is not empty. Whether any breaks it does not depend on the order they are tried in, so
+    all are tried at once."""
     brake, rate = gains.safety_brake * body.max_accel, gains.safety_rate
     reach = body.radius + gains.safety_margin
     slack = limit / rate
