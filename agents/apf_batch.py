@@ -4,8 +4,8 @@ command?" (`apf.control_batch`).
 
 Every float is the scalar law's: the same elementwise operations in the same order
 (numpy's + - * / and sqrt round as Python's do), a sum over sensed points or neighbours
-added slot by slot in the knowledge's order (a loop over the columns of the padded
-arrays, never np.sum, which reorders), and distances that the scalar code takes with
+added slot by slot in the knowledge's order (np.add.accumulate along the padded
+arrays' slots, which is that loop; never np.sum, which reorders), and distances that the scalar code takes with
 math.hypot taken with math.hypot (np.hypot rounds differently now and then).
 """
 
