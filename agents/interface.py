@@ -6,6 +6,9 @@ of the world file: declare rules with `param`), and the pure functions
     `initial_memory(params, body) -> memory` and
     `control(params, body, knowledge, memory) -> (Command, memory)`,
 so a law can be unit-tested with hand-made knowledge (`swarmrt.testing.check_controller`).
+It may also give `control_batch(params, body, knowledges, memories) -> [(Command, memory)]`,
+`control` of many agents at once with the very same results (the in-process backend
+calls it for the agents that share a law; without it, `control` is called for each).
 `controller.program` names it: a module in `agents/` (`apf`), an importable module
 (`my_pkg.my_law`), a file relative to the world file (`laws/my_law.py`), or a name in
 the `swarmrt.controllers` entry-point group (docs/controllers.md).
