@@ -140,7 +140,7 @@ def test_a_tick_with_a_nan_or_inf_position_spoils_that_ticks_pair_minimum_only()
             separation.BATCH = batch
             previous = None
             for pos in walk_pos:
-                separation.add(pos, None if previous is None else np.hypot(*(pos - previous).T))
+                separation.add(pos[None], None if previous is None else np.hypot(*(pos - previous).T)[None])
                 previous = pos
             assert separation.minimum == expected
 

@@ -62,7 +62,8 @@ class _RunningMinimum:
     whose bound lies above the running minimum cannot lower it this tick. Bounds and minima
     of the pending evaluations are not known yet: the last known ones are, and they are
     conservative (a bound is lower, a minimum higher), so no agent is wrongly skipped and
-    the minima come out as if every agent were evaluated every tick.
+    the minima come out as if every agent were evaluated every tick. Ticks come in runs
+    (`add`): the bounds of a run's ticks are the ones known at its start.
     """
 
     BATCH = 512  # the pending cost (points, or pairs / 8) that evaluates them
@@ -70,17 +71,26 @@ class _RunningMinimum:
     def __init__(self, n: int):
         self.base = np.full(n, -np.inf)
         self.slack = np.zeros(n)
-        self._agents: list[np.ndarray] = []  # pending: the due agents of each tick
+        self._agents: list[np.ndarray] = []  # pending: the due agents, tick after tick
         self._slack: list[np.ndarray] = []  # their slack then
         self._cost = 0
 
-    def _due(self, floor: np.ndarray | float) -> np.ndarray:
-        """The agents whose bound does not lie above `floor`, kept as pending."""
-        due = (~(self.base - self.slack - BOUND_MARGIN > floor)).nonzero()[0]
-        if len(due):
-            self._agents.append(due)
-            self._slack.append(self.slack[due])
-        return due
+    def _grown(self, growth: np.ndarray | None) -> np.ndarray:
+        """The slack (T, N) at each of T ticks that grew it by `growth` (T, N; None: one
+        tick, no growth), added tick after tick as one tick at a time would."""
+        if growth is None:
+            return self.slack[None]
+        slack = np.add.accumulate(np.concatenate((self.slack[None], growth)), axis=0)[1:]
+        self.slack = slack[-1].copy()
+        return slack
+
+    def _due(self, floor: np.ndarray | float, slack: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tick, agent) of each agent whose bound does not lie above `floor`, kept as pending."""
+        ticks, agents = (~(self.base - slack - BOUND_MARGIN > floor)).nonzero()
+        if len(agents):
+            self._agents.append(agents)
+            self._slack.append(slack[ticks, agents])
+        return ticks, agents
 
     def _pending(self, cost: int) -> None:
         self._cost += cost
@@ -126,12 +136,12 @@ class ObstacleMinimum(_RunningMinimum):
         return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
-        if step is not None:
-            self.slack += step
-        due = self._due(self._minimum)
-        if len(due):
-            self._points.append(pos[due])
-            self._pending(len(due))
+        """Ticks in a row: the positions (T, N, 2) and how far each agent moved to them (T, N;
+        None for a first tick)."""
+        ticks, agents = self._due(self._minimum, self._grown(step))
+        if len(agents):
+            self._points.append(pos[ticks, agents])
+            self._pending(len(agents))
 
     def _evaluate(self, agents: np.ndarray) -> np.ndarray:
         distance, _ = self.obstacles.surface_distance(np.concatenate(self._points))
@@ -165,7 +175,9 @@ class SeparationMinimum(_RunningMinimum):
     def __init__(self, n: int):
         super().__init__(n)
         self._minimum = math.inf
-        self._ticks: list[np.ndarray] = []  # pending: the positions (N, 2) of each tick
+        self._rows: list[np.ndarray] = []  # pending: the positions (N, 2) of each due agent's tick
+        self._ticks: list[np.ndarray] = []  # and that tick's number among all added
+        self._added = 0
 
     @property
     def minimum(self) -> float:
@@ -173,21 +185,25 @@ class SeparationMinimum(_RunningMinimum):
         return self._minimum
 
     def add(self, pos: np.ndarray, step: np.ndarray | None) -> None:
-        n = len(pos)
+        """Ticks in a row: the positions (T, N, 2) and how far each agent moved to them (T, N;
+        None for a first tick)."""
+        n = pos.shape[1]
         if n < 2:
             return
-        if step is not None:
-            self.slack += step + step.max()
-        due = self._due(self._minimum)
-        if len(due):
-            self._ticks.append(pos)
-            self._pending(len(due) * n // 8)
+        ticks, agents = self._due(
+            self._minimum, self._grown(None if step is None else step + step.max(1, keepdims=True))
+        )
+        if len(agents):
+            self._rows.append(pos[ticks])
+            self._ticks.append(ticks + self._added)
+            self._pending(len(agents) * n // 8)
+        self._added += len(pos)
 
     def _evaluate(self, agents: np.ndarray) -> np.ndarray:
-        counts = np.array([len(due) for due in self._agents])
-        d2 = square_distances(agents, np.repeat(np.stack(self._ticks), counts, axis=0)).min(axis=1)
-        self._ticks = []
-        each_tick = np.minimum.reduceat(d2, np.cumsum(counts) - counts)
+        d2 = square_distances(agents, np.concatenate(self._rows)).min(axis=1)
+        ticks = np.concatenate(self._ticks)
+        self._rows, self._ticks = [], []
+        each_tick = np.minimum.reduceat(d2, np.flatnonzero(np.diff(ticks, prepend=-1)))
         known = each_tick[~np.isnan(each_tick)]  # a tick with a nan distance (a corrupt log) lowers nothing
         if len(known):
             self._minimum = min(self._minimum, float(np.sqrt(known.min())))
@@ -247,17 +263,23 @@ def round_figure(value: float, digits: int = 4) -> float | None:
     return round(float(value), digits) if math.isfinite(value) else None
 
 
-def usable_state(truth: Truth, n: int) -> np.ndarray | None:
-    """A truth's x, y, vx, vy (4, N) in one conversion; None if it is not of `n` agents or
-    not finite."""
+def usable(truth: Truth, n: int) -> bool:
+    """Whether a truth is of `n` agents with a finite x, y, vx and vy each."""
     if not len(truth.x) == len(truth.y) == len(truth.vx) == len(truth.vy) == n:
-        return None
-    state = np.array((truth.x, truth.y, truth.vx, truth.vy))
-    return state if np.isfinite(state).all() else None
+        return False
+    if math.isfinite(sum(truth.x) + sum(truth.y) + sum(truth.vx) + sum(truth.vy)):
+        return True  # a sum stays inf or nan once it meets one: the values are all finite
+    return bool(np.isfinite(np.array((truth.x, truth.y, truth.vx, truth.vy), dtype=float)).all())
 
 
 class RunAnalysis:
-    """Accumulates per-agent and swarm metrics tick by tick."""
+    """Accumulates per-agent and swarm metrics tick by tick.
+
+    Truths are measured in runs of ticks (a few numpy calls for many ticks: tiny swarms'
+    ticks would cost numpy's per-call overhead many times over), and whenever a figure is
+    read or the goal changes; every figure comes out as if measured tick by tick."""
+
+    TRUTH_BATCH = 256  # agent-ticks of truths measured at once
 
     def __init__(self, info: WorldInfo):
         self.info = info
@@ -271,7 +293,7 @@ class RunAnalysis:
         self.prev_pos: np.ndarray | None = None
         self.path = np.zeros(self.n)
         self.path_to_goal = np.zeros(self.n)
-        self.time_to_goal = np.full(self.n, np.nan)
+        self._time_to_goal = np.full(self.n, np.nan)
         self.obstacle_minimum = ObstacleMinimum(self.obstacles, self.n)
         self.separation_minimum = SeparationMinimum(self.n)
         self.final = np.zeros((self.n, 2))
@@ -284,9 +306,12 @@ class RunAnalysis:
         self.sample_every = max(1, round(BEHAVIOUR_SAMPLE_S / info.dt))
         self._final_vel = np.zeros((2, self.n))  # (2, N): transposed only when read
         self.unusable_truths = 0  # truths of the wrong size or with non-finite states: dropped, counted
+        self._truths: list[Truth] = []  # usable, not measured yet
+        self._batch = max(1, self.TRUTH_BATCH // max(1, self.n))
         self.set_goal(None)
 
     def set_goal(self, goal: Goal | None) -> None:
+        self._measure()  # the truths so far, under the goal they came with
         if goal is not None and self.goal is not None and goal.goal_id < self.goal.goal_id:
             return
         self.goal = goal
@@ -297,34 +322,57 @@ class RunAnalysis:
     def add_truth(self, truth: Truth) -> None:
         if truth.tick <= self.last_tick:
             return
-        state = usable_state(truth, self.n)
-        if state is None:
+        if not usable(truth, self.n):
             self.unusable_truths += 1  # a rogue world's or a corrupt log's: nothing to measure in it
             return
-        pos = np.ascontiguousarray(state[:2].T)
-        waiting = np.isnan(self.time_to_goal)
-        step = None
-        if self.prev_pos is not None:
-            step = np.hypot(*(pos - self.prev_pos).T)
-            self.path += step
-            self.path_to_goal += np.where(waiting, step, 0.0)
-        self.prev_pos = pos
-        self.final = pos
-        self._final_vel = state[2:]
-        if truth.tick % self.sample_every == 0:
-            self.samples.append((truth.t, behaviour_figures(pos, self.final_vel, self.goal, self.info.comms_range)))
         self.last_tick, self.last_t = truth.tick, truth.t
-        to_goal = np.hypot(*(pos - self.goals).T)
-        arrived = waiting & (to_goal <= self.info.goal_radius)
-        self.time_to_goal[arrived] = truth.t
-        self.obstacle_minimum.add(pos, step)
-        self.separation_minimum.add(pos, step)
+        self._truths.append(truth)
+        if len(self._truths) >= self._batch:
+            self._measure()
         pairs = {(a, b) for a, b in truth.contact_agent}
         self.collisions["agent_agent"] += len(pairs - self.pairs_in_contact)
         self.pairs_in_contact = pairs
         touching = set(truth.contact_obstacle)
         self.collisions["agent_obstacle"] += len(touching - self.obstacle_contact)
         self.obstacle_contact = touching
+
+    def _measure(self) -> None:
+        """Measure the truths added since the last time, all their ticks at once."""
+        truths = self._truths
+        if not truths:
+            return
+        self._truths = []
+        state = np.array([(t.x, t.y, t.vx, t.vy) for t in truths], dtype=float)  # (T, 4, N)
+        pos = np.ascontiguousarray(state[:, :2].transpose(0, 2, 1))  # (T, N, 2)
+        first = self.prev_pos is None  # the first truth has no step
+        before = np.concatenate((pos[:1] if self.prev_pos is None else self.prev_pos[None], pos[:-1]))
+        move = pos - before
+        step = np.hypot(move[..., 0], move[..., 1])  # (T, N); the first truth's all 0 (not added)
+        waiting = np.isnan(self._time_to_goal)
+        waits = np.repeat(waiting[None], len(truths), axis=0)  # (T, N): not arrived before each tick
+        near = np.hypot(pos[..., 0] - self.goals[:, 0], pos[..., 1] - self.goals[:, 1]) <= self.info.goal_radius
+        for k in np.flatnonzero((near & waiting).any(axis=1)).tolist():  # the ticks someone may arrive at
+            self._time_to_goal[waits[k] & near[k]] = truths[k].t
+            waits[k + 1 :] = np.isnan(self._time_to_goal)
+        self.path = self._walked(self.path, step[first:])
+        self.path_to_goal = self._walked(self.path_to_goal, np.where(waits, step, 0.0)[first:])
+        for k, truth in enumerate(truths):
+            if truth.tick % self.sample_every == 0:
+                vel = np.ascontiguousarray(state[k, 2:].T)
+                self.samples.append((truth.t, behaviour_figures(pos[k], vel, self.goal, self.info.comms_range)))
+        if first:
+            self.obstacle_minimum.add(pos[:1], None)
+            self.separation_minimum.add(pos[:1], None)
+        if len(truths) > first:
+            self.obstacle_minimum.add(pos[first:], step[first:])
+            self.separation_minimum.add(pos[first:], step[first:])
+        self.prev_pos = self.final = pos[-1]
+        self._final_vel = state[-1, 2:]
+
+    @staticmethod
+    def _walked(total: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """`total` with the rows of `steps` added one after the other."""
+        return np.add.accumulate(np.concatenate((total[None], steps)), axis=0)[-1] if len(steps) else total
 
     def add_event(self, event: Event) -> None:
         self.event_counts[event.kind] = self.event_counts.get(event.kind, 0) + 1
@@ -335,20 +383,29 @@ class RunAnalysis:
     @property
     def final_vel(self) -> np.ndarray:
         """The velocities (N, 2) of the last truth (kept as (2, N): most ticks never read it)."""
+        self._measure()
         return np.ascontiguousarray(self._final_vel.T)
 
     @property
+    def time_to_goal(self) -> np.ndarray:
+        """Each agent's sim time at its goal (nan: not there yet)."""
+        self._measure()
+        return self._time_to_goal
+
+    @property
     def min_obstacle_distance(self) -> np.ndarray:
+        self._measure()
         return self.obstacle_minimum.distance
 
     @property
     def min_clearance(self) -> np.ndarray:
         """The running minimum of distance - radius: that of the distance, less the radius
         (rounding is monotone, so the two are the same floats)."""
-        return self.obstacle_minimum.distance - self.info.agent_radius
+        return self.min_obstacle_distance - self.info.agent_radius
 
     @property
     def min_separation(self) -> float:
+        self._measure()
         return self.separation_minimum.minimum
 
     @property
@@ -379,6 +436,7 @@ class RunAnalysis:
     def behaviour(self) -> Behaviour:
         """Swarm-behaviour figures: at the last tick, and settled over the run's last fifth
         (the worst value there: largest diameter and errors, smallest polarisation and group)."""
+        self._measure()
         final = (
             behaviour_figures(self.final, self.final_vel, self.goal, self.info.comms_range)
             if self.last_tick >= 0
@@ -401,6 +459,7 @@ class RunAnalysis:
 
     def summary(self) -> RunFigures:
         """The run summary's figures that the stream determines."""
+        self._measure()
         roles, clearance = self.info.roles, self.min_clearance
         per_agent: list[AgentRow] = []
         for i in range(self.n):
