@@ -68,11 +68,15 @@ def sender_keys(seed: int, senders) -> np.ndarray:
     return _mix_many(np.uint64(_mix(seed & _M64)) ^ _u64(senders))
 
 
-def keyed_hashes(keys: np.ndarray, receivers, seqs, stream: int) -> np.ndarray:
-    """`channel.link_hash` of every pair, from its sender's key (`sender_keys`), as uint64."""
-    h = _mix_many(keys ^ _u64(receivers))
-    h = _mix_many(h ^ _u64(seqs))
-    return _mix_many(h ^ _STREAMS[stream])
+def link_keys(keys: np.ndarray, receivers) -> np.ndarray:
+    """`channel.link_hash`'s state after the receiver too, from the senders' `sender_keys`:
+    the same for all the link's messages."""
+    return _mix_many(keys ^ _u64(receivers))
+
+
+def seq_hashes(links: np.ndarray, seqs, stream: int) -> np.ndarray:
+    """`channel.link_hash` of every message, from its link's `link_keys`, as uint64."""
+    return _mix_many(_mix_many(links ^ _u64(seqs)) ^ _STREAMS[stream])
 
 
 def uniforms(hashes: np.ndarray) -> np.ndarray:
@@ -82,7 +86,7 @@ def uniforms(hashes: np.ndarray) -> np.ndarray:
 
 def link_hashes(seed: int, senders, receivers, seqs, stream: int) -> np.ndarray:
     """`channel.link_hash` of every pair, as uint64."""
-    return keyed_hashes(sender_keys(seed, senders), receivers, seqs, stream)
+    return seq_hashes(link_keys(sender_keys(seed, senders), receivers), seqs, stream)
 
 
 def link_uniforms(seed: int, senders, receivers, seqs, stream: int) -> np.ndarray:
@@ -97,26 +101,35 @@ class Pairs:
     senders: np.ndarray  # int64
     receivers: np.ndarray  # int64
     seqs: np.ndarray  # int64
-    ticks: np.ndarray  # int64, the broadcast ticks
+    ticks: np.ndarray | int  # int64, the broadcast ticks (one int: the same for all)
     sizes: np.ndarray | None = None  # int64 frame sizes (needed if the bandwidth is finite)
     distances: list[float] | None = None  # needed by the distance loss model
     memo_at: np.ndarray | None = None  # int64 Gilbert-Elliott memo per pair (NO_MEMO: none)
     memo_bad: np.ndarray | None = None  # bool
-    keys: np.ndarray | None = None  # the senders' `sender_keys` (else made from the seed)
+    links: np.ndarray | None = None  # the pairs' `link_keys` (else made from the seed)
+    loss_draws: np.ndarray | None = None  # the pairs' loss uniforms (else drawn from the hash)
 
 
 @dataclass
 class Verdicts:
     causes: np.ndarray  # int8: DELIVERED, BANDWIDTH or LOSS
-    dues: np.ndarray  # int64 delivery tick, -1 if dropped
+    kept: np.ndarray | None  # the delivered pairs' indices (None: all)
+    kept_dues: np.ndarray | int  # their delivery ticks (one int: the same for all)
     ge_judged: np.ndarray | None = None  # bool: pairs whose Gilbert-Elliott state was walked
     ge_bad: np.ndarray | None = None  # bool: that state
+
+    @property
+    def dues(self) -> np.ndarray:
+        """int64 delivery tick of every pair, -1 if dropped."""
+        dues = np.full(len(self.causes), -1, dtype=np.int64)
+        dues[slice(None) if self.kept is None else self.kept] = self.kept_dues
+        return dues
 
 
 def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: Pairs) -> Verdicts:
     """`Radio.judge` of every pair, for receivers sharing `comms` (Gilbert-Elliott from the given memo)."""
     n = len(pairs.senders)
-    keys = pairs.keys if pairs.keys is not None else sender_keys(seed, pairs.senders)
+    links = pairs.links if pairs.links is not None else link_keys(sender_keys(seed, pairs.senders), pairs.receivers)
     causes = np.zeros(n, dtype=np.int8)
     live: np.ndarray | None = None  # the pairs not dropped yet, if not all of them
     ge_judged = ge_bad = None
@@ -125,14 +138,14 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
         rho = (comms.bandwidth * (period * dt)) / np.maximum(pairs.sizes, 1).astype(np.float64)
         q = pairs.seqs
         refused = (rho < 1.0) & ~(np.floor(q * rho) > np.floor((q - 1) * rho))
-        if refused.any():
+        if np.count_nonzero(refused):
             causes[refused] = BANDWIDTH
             live = (~refused).nonzero()[0]
     if comms.loss > 0.0:
-        k, r, q = _at(live, keys), _at(live, pairs.receivers), _at(live, pairs.seqs)
+        k, q = _at(live, links), _at(live, pairs.seqs)
         if comms.loss_model == "gilbert_elliott":
             assert pairs.memo_at is not None and pairs.memo_bad is not None
-            lost = _ge_bad(comms, k, r, q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad))
+            lost = _ge_bad(comms, k, q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad))
             ge_judged, ge_bad = causes == DELIVERED, np.zeros(n, dtype=bool)
             ge_bad[ge_judged] = lost
         else:
@@ -141,20 +154,17 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
                 assert pairs.distances is not None
                 at = range(n) if live is None else live.tolist()
                 p = np.array([distance_loss(comms.loss, pairs.distances[i], comms.range) for i in at])
-            lost = uniforms(keyed_hashes(k, r, q, _LOSS)) < p
-        if lost.any():
+            draws = _at(live, pairs.loss_draws) if pairs.loss_draws is not None else uniforms(seq_hashes(k, q, _LOSS))
+            lost = draws < p
+        if np.count_nonzero(lost):
             causes[lost if live is None else live[lost]] = LOSS
             live = (causes == DELIVERED).nonzero()[0]
     lo, hi = _delay_window(comms.latency, comms.jitter, dt)
-    due = _at(live, pairs.ticks) + lo
+    due = pairs.ticks + lo if isinstance(pairs.ticks, int) else _at(live, pairs.ticks) + lo
     if hi != lo:
-        u = uniforms(keyed_hashes(_at(live, keys), _at(live, pairs.receivers), _at(live, pairs.seqs), _DELAY))
-        due += (u * (hi - lo + 1)).astype(np.int64)
-    if live is None:
-        return Verdicts(causes, due, ge_judged, ge_bad)
-    dues = np.full(n, -1, dtype=np.int64)
-    dues[live] = due
-    return Verdicts(causes, dues, ge_judged, ge_bad)
+        u = uniforms(seq_hashes(_at(live, links), _at(live, pairs.seqs), _DELAY))
+        due = due + (u * (hi - lo + 1)).astype(np.int64)
+    return Verdicts(causes, live, due, ge_judged, ge_bad)
 
 
 def _at(live: np.ndarray | None, column: np.ndarray) -> np.ndarray:
@@ -162,7 +172,7 @@ def _at(live: np.ndarray | None, column: np.ndarray) -> np.ndarray:
     return column if live is None else column[live]
 
 
-def _ge_bad(comms, keys, r, q, memo_at, memo_bad) -> np.ndarray:
+def _ge_bad(comms, links, q, memo_at, memo_bad) -> np.ndarray:
     """`Radio._ge_bad` of every pair: the walk from the memo or the block start, all at once."""
     fall, recover = gilbert_elliott_rates(comms.loss, comms.burst)
     start = np.where(q >= 1, ((q - 1) // GE_BLOCK) * GE_BLOCK + 1, q)
@@ -171,17 +181,21 @@ def _ge_bad(comms, keys, r, q, memo_at, memo_bad) -> np.ndarray:
     bad = memo & memo_bad
     fresh = (~memo).nonzero()[0]
     if len(fresh):
-        bad[fresh] = uniforms(keyed_hashes(keys[fresh], r[fresh], at[fresh], _GE_START)) < comms.loss
+        bad[fresh] = uniforms(seq_hashes(links[fresh], at[fresh], _GE_START)) < comms.loss
     walking = (at < q).nonzero()[0]
     while len(walking):
         at[walking] += 1
-        u = uniforms(keyed_hashes(keys[walking], r[walking], at[walking], _GE_STEP))
+        u = uniforms(seq_hashes(links[walking], at[walking], _GE_STEP))
         bad[walking] = np.where(bad[walking], u >= recover, u < fall)
         walking = walking[at[walking] < q[walking]]
     return bad
 
 
 # --- every receiver's radio ----------------------------------------------------------------
+
+LINK_TABLE = 1 << 16  # pairs of agents up to which a run keeps every link's `link_keys`
+DRAW_BLOCK = 64  # a link's loss uniforms drawn at once, for this many sequence numbers
+DRAW_TABLE = 1 << 18  # links times DRAW_BLOCK up to which a run keeps them
 
 
 @dataclass
@@ -191,22 +205,35 @@ class Held:
     cols: np.ndarray  # int64 (5, K): receiver, due tick (never before the tick judged at), sender, seq, broadcast tick
     msgs: np.ndarray  # object (K,): the `Nbr`
     first_due: int  # the earliest due tick
+    last_due: int  # the latest
+    in_order: bool  # by receiver, then sender (as one tick's links list them)
+    sent: int  # the broadcast ticks summed (for the delay counter)
 
     @staticmethod
-    def of(cols: np.ndarray, msgs: np.ndarray) -> Held:
-        return Held(cols, msgs, int(cols[1].min()) if len(msgs) else -1)
+    def of(cols: np.ndarray, msgs: np.ndarray, in_order: bool = False) -> Held:
+        if not len(msgs):
+            return Held(cols, msgs, -1, -1, True, 0)
+        return Held(cols, msgs, int(cols[1].min()), int(cols[1].max()), in_order, int(cols[4].sum()))
 
     @staticmethod
     def joined(parts: list[Held]) -> Held:
         if len(parts) == 1:
             return parts[0]
-        return Held.of(np.concatenate([p.cols for p in parts], axis=1), np.concatenate([p.msgs for p in parts]))
+        cols, msgs = np.concatenate([p.cols for p in parts], axis=1), np.concatenate([p.msgs for p in parts])
+        return Held(
+            cols,
+            msgs,
+            min(p.first_due for p in parts),
+            max(p.last_due for p in parts),
+            False,
+            sum(p.sent for p in parts),
+        )
 
     def __len__(self) -> int:
         return len(self.msgs)
 
     def where(self, mask: np.ndarray) -> Held:
-        return Held.of(self.cols[:, mask], self.msgs[mask])
+        return Held.of(self.cols[:, mask], self.msgs[mask], self.in_order)
 
     @property
     def receivers(self) -> np.ndarray:
@@ -252,6 +279,18 @@ class _Stepped:
         return x, y
 
 
+@dataclass
+class _Entries:
+    """A links list's entries: its receivers and senders, the entries' link numbers
+    (receiver * n + sender) and each receiver's count of the agents it does not hear."""
+
+    links: RadioLinks
+    receivers: np.ndarray
+    senders: np.ndarray
+    codes: np.ndarray
+    unheard: np.ndarray
+
+
 class Radios:
     """Every receiver's `channel.Radio` in arrays, stepped all at once: the same rules, the
     same memories (own positions and in-range sets of the last MEMORY ticks, the
@@ -259,18 +298,26 @@ class Radios:
 
     The in-range set a receiver's radio would remember for tick `t` is the world's links
     of `t` (`Offer.links`), known to it if it stepped at `t + 1`. Held messages are kept in
-    the chunks they were judged in: a chunk not due yet costs nothing at a tick."""
+    the chunks they were judged in: a chunk not due yet costs nothing at a tick. A small
+    swarm's link keys are made once for the run, and its loss uniforms for blocks of
+    sequence numbers (a tick's few pairs would pay numpy's per-call cost for every step of
+    the hash)."""
 
     def __init__(self, comms: CommsSection, n: int, seed: int, dt: float, period: int):
         self.comms, self.n, self.seed, self.dt, self.period = comms, n, seed, dt, period
         self.counters = RadioCounters()
         self.keys = sender_keys(seed, np.arange(n))
+        self.table = link_keys(np.tile(self.keys, n), np.repeat(np.arange(n), n)) if n * n <= LINK_TABLE else None
+        self.draws = np.empty((n * n, DRAW_BLOCK)) if n * n * DRAW_BLOCK <= DRAW_TABLE else None
+        self.drawn = np.full(n * n, NO_MEMO, dtype=np.int64)  # the block of sequence numbers in each link's draws
         self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
         self.steps: dict[int, _Stepped] = {}
         self.ge: dict[int, tuple[int, bool]] = {}  # receiver * n + sender -> (seq, bad) memo of the chain
+        self._ids = list(range(n))
+        self._everyone = np.ones(n, dtype=bool)
         self._edges = np.arange(n + 1)
-        self._links: tuple[RadioLinks, np.ndarray, np.ndarray] | None = None
+        self._entries_of: _Entries | None = None
 
     def set(self, key: str, value) -> None:
         """`Radio.set` for every receiver (ValueError if not allowed)."""
@@ -286,13 +333,35 @@ class Radios:
     def in_flight(self) -> int:
         return sum(map(len, self.held))
 
-    def _entries(self, links: RadioLinks) -> tuple[np.ndarray, np.ndarray]:
-        """How many each receiver hears in `links` and the receiver of each entry (kept for
-        the links last asked about: links never change once made)."""
-        if self._links is None or self._links[0] is not links:
+    def _entries(self, links: RadioLinks) -> _Entries:
+        """`links`' entries (kept for the links last asked about: links never change once made)."""
+        if self._entries_of is None or self._entries_of.links is not links:
             counts = links.starts[1:] - links.starts[:-1]
-            self._links = (links, counts, np.repeat(self._edges[:-1], counts))
-        return self._links[1], self._links[2]
+            receivers = np.repeat(self._edges[:-1], counts)
+            unheard = np.maximum(0, self.n - 1 - counts)
+            self._entries_of = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
+        return self._entries_of
+
+    def _link_keys(self, receivers: np.ndarray, senders: np.ndarray, codes: np.ndarray) -> np.ndarray:
+        """The `link_keys` of the links `codes` (receiver * n + sender)."""
+        return self.table[codes] if self.table is not None else link_keys(self.keys[senders], receivers)
+
+    def _loss_draws(self, codes: np.ndarray, seqs: np.ndarray) -> np.ndarray | None:
+        """The loss uniforms of the messages `seqs` on the links `codes`, from the run's
+        draws (None if it keeps none); a link's drawn for a block of sequence numbers the
+        first time one of them comes by."""
+        if self.draws is None:
+            return None
+        assert self.table is not None
+        block = seqs // DRAW_BLOCK
+        stale = self.drawn[codes] != block
+        if np.count_nonzero(stale):
+            stale = stale.nonzero()[0]
+            rows, blocks = codes[stale], block[stale]
+            q = blocks[:, None] * DRAW_BLOCK + np.arange(DRAW_BLOCK)
+            self.draws[rows] = uniforms(seq_hashes(self.table[rows][:, None], q, _LOSS))
+            self.drawn[rows] = blocks
+        return self.draws[codes, seqs % DRAW_BLOCK]
 
     def step(
         self, tick: int, ids: list[int], xs: list[float], ys: list[float], links: RadioLinks, offers: list[Offer]
@@ -302,13 +371,17 @@ class Radios:
         range of them (older ticks first). Returns the due messages of all, by receiver then
         (id, seq), and bounds: receiver r's are `out[bounds[r]:bounds[r + 1]]`."""
         n, comms = self.n, self.comms
-        stepping = np.zeros(n, dtype=bool)
-        stepping[ids] = True
+        if ids == self._ids:
+            now = _Stepped(self._everyone, True, ids, xs, ys)
+        else:
+            stepping = np.zeros(n, dtype=bool)
+            stepping[ids] = True
+            now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
         if tick >= 1:  # `Radio._arrive`: a receiver that broadcast at tick - 1 counts who it missed
-            sent = stepping & ((self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1))
-            missed = np.maximum(0, n - 1 - self._entries(links)[0][sent])
-            self.counters.dropped["range"] += int(missed.sum())
-        now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
+            sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
+            if not now.everyone:
+                sent &= now.stepped
+            self.counters.dropped["range"] += int(self._entries(links).unheard[sent].sum())
         for offer in offers:
             self._offer(comms, tick, offer, now, links)
         self.steps[tick] = now
@@ -319,22 +392,21 @@ class Radios:
     def _offer(self, comms: CommsSection, tick: int, offer: Offer, now: _Stepped, links: RadioLinks) -> None:
         """`Radio.offer` of one tick's broadcasts to every stepping receiver in range of their sender."""
         n, t, c, by_sender, senders = self.n, offer.tick, self.counters, offer.by_sender, offer.senders
-        heard = offer.links if offer.links is not None else links
-        rec, snd = self._entries(heard)[1], heard.ids
+        heard = self._entries(offer.links if offer.links is not None else links)
+        rec, snd, codes = heard.receivers, heard.senders, heard.codes
         if not (now.everyone and len(senders) == n):  # else every entry is a stepping receiver's, from a sender
             present = np.zeros(n, dtype=bool)
             present[senders] = True
             keep = now.stepped[rec] & present[snd]
-            rec, snd = rec[keep], snd[keep]
+            rec, snd, codes = rec[keep], snd[keep], codes[keep]
         c.received += len(rec)
         if t < tick - 1:  # a late broadcast: its tick's in-range set, if the radio stepped just after it
             after = self.steps.get(t + 1)
             knows = after.stepped[rec] if offer.links is not None and after is not None else np.zeros(len(rec), bool)
             c.late += int(np.count_nonzero(~knows))
-            current = self._entries(links)[1] * n + links.ids
-            inside = knows | np.isin(rec * n + snd, current)  # else judged against its present set
+            inside = knows | np.isin(codes, self._entries(links).codes)  # else judged against its present set
             c.overheard += int(np.count_nonzero(~inside))
-            rec, snd = rec[inside], snd[inside]
+            rec, snd, codes = rec[inside], snd[inside], codes[inside]
         if not len(rec):
             return
         c.judged += len(rec)
@@ -342,12 +414,14 @@ class Radios:
         msg_of[senders] = np.fromiter(by_sender.values(), dtype=object, count=len(senders))
         seq_of = np.zeros(n, dtype=np.int64)
         seq_of[senders] = [m.seq for m in by_sender.values()]
-        pairs = Pairs(snd, rec, seq_of[snd], np.full(len(rec), t, dtype=np.int64), keys=self.keys[snd])
+        pairs = Pairs(snd, rec, seq_of[snd], t, links=self._link_keys(rec, snd, codes))
         if math.isfinite(comms.bandwidth):
             size_of = np.zeros(n, dtype=np.int64)
             size_of[senders] = [frame_size(m) for m in by_sender.values()]
             pairs.sizes = size_of[snd]
         lossy = comms.loss > 0.0
+        if lossy and comms.loss_model != "gilbert_elliott":
+            pairs.loss_draws = self._loss_draws(codes, pairs.seqs)
         if lossy and comms.loss_model == "distance":
             then = self.steps.get(t, now)  # own position at t, or the present one
             mine = then.stepped[rec]
@@ -359,7 +433,7 @@ class Radios:
             pairs.distances = list(map(math.hypot, (mx[snd] - px).tolist(), (my[snd] - py).tolist()))
         ge = lossy and comms.loss_model == "gilbert_elliott"
         if ge:
-            links_of = (rec * n + snd).tolist()
+            links_of = codes.tolist()
             memos = [self.ge.get(k) for k in links_of]
             pairs.memo_at = np.array([m[0] if m is not None else NO_MEMO for m in memos], dtype=np.int64)
             pairs.memo_bad = np.array([m is not None and m[1] for m in memos], dtype=bool)
@@ -370,18 +444,25 @@ class Radios:
             for k, q, bad, w in zip(links_of, pairs.seqs.tolist(), verdicts.ge_bad.tolist(), walked):
                 if w:
                     self.ge[k] = (q, bad)
-        cols = np.array((rec, np.maximum(verdicts.dues, tick), snd, pairs.seqs, pairs.ticks))
-        msgs = msg_of[snd]
-        causes = verdicts.causes
-        dropped = int(np.count_nonzero(causes))
-        if dropped:
-            refused = int(np.count_nonzero(causes == BANDWIDTH))
+        kept, dues = verdicts.kept, verdicts.kept_dues
+        if kept is not None:
+            refused = int(np.count_nonzero(verdicts.causes == BANDWIDTH))
             c.dropped["bandwidth"] += refused
-            c.dropped["loss"] += dropped - refused
-            kept = causes == DELIVERED
-            cols, msgs = cols[:, kept], msgs[kept]
-        if len(msgs):
-            self.held.append(Held.of(cols, msgs))
+            c.dropped["loss"] += len(rec) - len(kept) - refused
+            if not len(kept):
+                return
+            rec, snd, seqs = rec[kept], snd[kept], pairs.seqs[kept]
+        else:
+            seqs = pairs.seqs
+        cols = np.empty((5, len(rec)), dtype=np.int64)
+        cols[0], cols[2], cols[3], cols[4] = rec, snd, seqs, t
+        if isinstance(dues, int):  # the same for all
+            due = max(dues, tick)
+            cols[1] = due
+            self.held.append(Held(cols, msg_of[snd], due, due, True, t * len(rec)))
+        else:
+            cols[1] = np.maximum(dues, tick)
+            self.held.append(Held.of(cols, msg_of[snd], True))
 
     def _due(self, comms: CommsSection, tick: int, now: _Stepped) -> tuple[list[Nbr], list[int]]:
         """`Radio.due` of every stepping receiver: capacity applied, by receiver then (id, seq)."""
@@ -391,6 +472,9 @@ class Radios:
         for chunk in self.held:
             if chunk.first_due > tick:
                 waiting.append(chunk)
+                continue
+            if chunk.last_due <= tick and now.everyone:
+                parts.append(chunk)
                 continue
             due = chunk.cols[1] <= tick
             if not now.everyone:
@@ -412,7 +496,7 @@ class Radios:
                 idx = np.flatnonzero(over[ready.receivers])
                 rec = ready.receivers[idx]
                 senders = ready.senders[idx]
-                rank = keyed_hashes(self.keys[senders], rec, ready.seqs[idx], _CAPACITY)
+                rank = seq_hashes(self._link_keys(rec, senders, rec * n + senders), ready.seqs[idx], _CAPACITY)
                 order = np.lexsort((rank, rec))
                 place = np.arange(len(order)) - np.searchsorted(rec[order], rec[order])
                 dropped = idx[order[place >= max(0, int(comms.capacity))]]
@@ -422,10 +506,11 @@ class Radios:
                 ready = ready.where(keep)
         cols, msgs = ready.cols, ready.msgs
         c.delivered += len(ready)
-        c.delay_ticks += tick * len(ready) - int(cols[4].sum())
+        c.delay_ticks += tick * len(ready) - ready.sent
         receivers = cols[0]
-        link = receivers * n + cols[2]
-        if not (link[1:] > link[:-1]).all():  # else in order already (as one tick's links list them)
-            order = np.lexsort((cols[3], cols[2], receivers))
-            receivers, msgs = receivers[order], msgs[order]
+        if not ready.in_order:
+            link = receivers * n + cols[2]
+            if not (link[1:] > link[:-1]).all():  # else in order already (as one tick's links list them)
+                order = np.lexsort((cols[3], cols[2], receivers))
+                receivers, msgs = receivers[order], msgs[order]
         return msgs.tolist(), np.searchsorted(receivers, self._edges).tolist()
