@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmrt.config.world import load_world
-from swarmrt.core.analysis import RunAnalysis, SeparationMinimum
+from swarmrt.core.analysis import RunAnalysis, SeparationMinimum, largest_closed, largest_linked, square_distances_all
 from swarmrt.core.messages import Truth, WorldInfo
 from swarmrt.core.world_model import WorldModel
 
@@ -163,3 +163,29 @@ def test_a_truth_with_a_non_finite_state_or_the_wrong_size_is_dropped_and_counte
     assert analysis.summary()["rejected_messages"] == clean.summary()["rejected_messages"] + 3
     assert np.array_equal(analysis.min_obstacle_distance, clean.min_obstacle_distance)
     assert analysis.min_separation == clean.min_separation
+
+
+def groups_by_union_find(near: np.ndarray) -> int:
+    """The largest connected group, by merging linked agents' groups one link at a time."""
+    group = list(range(len(near)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for i, j in zip(*np.nonzero(near)):
+        group[root(int(i))] = root(int(j))
+    sizes = [root(i) for i in range(len(near))]
+    return max((sizes.count(r) for r in set(sizes)), default=0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(0, 45), seed=st.integers(0, 2**32 - 1), reach=st.floats(0.0, 6.0))
+def test_the_largest_group_is_the_union_find_one_by_closure_and_by_search(n, seed, reach):
+    """Up to CLOSURE_AGENTS agents the links' closure answers, above them a search: both
+    find the union-find's largest group."""
+    pos = np.random.default_rng(seed).uniform(0.0, 10.0, (n, 2))
+    near = square_distances_all(pos) <= reach * reach
+    assert largest_linked(near) == groups_by_union_find(near)
+    assert largest_closed(near) == groups_by_union_find(near)

@@ -20,6 +20,7 @@ from swarmrt.core.summary import AgentRow, Behaviour, Collisions, Dropped, Messa
 BEHAVIOUR_SAMPLE_S = 0.5  # s of sim time between samples of the swarm-behaviour figures
 SETTLED_FRACTION = 0.2  # the "settled" figures cover the last fifth of the run
 BOUND_MARGIN = 1e-6  # m: a lower bound's slack, far above a distance's rounding error
+CLOSURE_AGENTS = 32  # agents up to which `largest_linked` squares the links matrix (faster there)
 
 
 def largest_group(pos: np.ndarray, reach: float) -> int:
@@ -36,6 +37,8 @@ def square_distances_all(pos: np.ndarray) -> np.ndarray:
 def largest_linked(near: np.ndarray) -> int:
     """Agents in the largest group connected by the links `near` (N, N)."""
     n = len(near)
+    if n <= CLOSURE_AGENTS:
+        return largest_closed(near)
     seen = np.zeros(n, dtype=bool)
     best = 0
     for start in range(n):
@@ -50,6 +53,17 @@ def largest_linked(near: np.ndarray) -> int:
         seen |= group
         best = max(best, int(group.sum()))
     return best
+
+
+def largest_closed(near: np.ndarray) -> int:
+    """`largest_linked` from the links' transitive closure, by squaring: a few boolean matrix
+    products (cubic in N) instead of a search of the links per group and step."""
+    reach = near | np.eye(len(near), dtype=bool)
+    while True:
+        wider = reach @ reach
+        if (wider == reach).all():
+            return int(reach.sum(axis=1).max()) if len(reach) else 0
+        reach = wider
 
 
 class _RunningMinimum:

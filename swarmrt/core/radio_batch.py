@@ -112,16 +112,29 @@ class Pairs:
 
 @dataclass
 class Verdicts:
-    causes: np.ndarray  # int8: DELIVERED, BANDWIDTH or LOSS
+    """The pairs refused for bandwidth, the delivered ones and their due ticks; the rest
+    are lost."""
+
+    n: int
+    refused: np.ndarray | None  # bool: the pairs the bandwidth refused (None: none)
     kept: np.ndarray | None  # the delivered pairs' indices (None: all)
     kept_dues: np.ndarray | int  # their delivery ticks (one int: the same for all)
     ge_judged: np.ndarray | None = None  # bool: pairs whose Gilbert-Elliott state was walked
     ge_bad: np.ndarray | None = None  # bool: that state
 
     @property
+    def causes(self) -> np.ndarray:
+        """int8 DELIVERED, BANDWIDTH or LOSS of every pair."""
+        causes = np.full(self.n, LOSS, dtype=np.int8)
+        if self.refused is not None:
+            causes[self.refused] = BANDWIDTH
+        causes[slice(None) if self.kept is None else self.kept] = DELIVERED
+        return causes
+
+    @property
     def dues(self) -> np.ndarray:
         """int64 delivery tick of every pair, -1 if dropped."""
-        dues = np.full(len(self.causes), -1, dtype=np.int64)
+        dues = np.full(self.n, -1, dtype=np.int64)
         dues[slice(None) if self.kept is None else self.kept] = self.kept_dues
         return dues
 
@@ -130,23 +143,22 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
     """`Radio.judge` of every pair, for receivers sharing `comms` (Gilbert-Elliott from the given memo)."""
     n = len(pairs.senders)
     links = pairs.links if pairs.links is not None else link_keys(sender_keys(seed, pairs.senders), pairs.receivers)
-    causes = np.zeros(n, dtype=np.int8)
     live: np.ndarray | None = None  # the pairs not dropped yet, if not all of them
-    ge_judged = ge_bad = None
+    refused = ge_judged = ge_bad = None
     if math.isfinite(comms.bandwidth):  # `bandwidth_admits`, step for step
         assert pairs.sizes is not None
         rho = (comms.bandwidth * (period * dt)) / np.maximum(pairs.sizes, 1).astype(np.float64)
         q = pairs.seqs
-        refused = (rho < 1.0) & ~(np.floor(q * rho) > np.floor((q - 1) * rho))
-        if np.count_nonzero(refused):
-            causes[refused] = BANDWIDTH
-            live = (~refused).nonzero()[0]
+        over = (rho < 1.0) & ~(np.floor(q * rho) > np.floor((q - 1) * rho))
+        if np.count_nonzero(over):
+            refused = over
+            live = (~over).nonzero()[0]
     if comms.loss > 0.0:
         k, q = _at(live, links), _at(live, pairs.seqs)
         if comms.loss_model == "gilbert_elliott":
             assert pairs.memo_at is not None and pairs.memo_bad is not None
             lost = _ge_bad(comms, k, q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad))
-            ge_judged, ge_bad = causes == DELIVERED, np.zeros(n, dtype=bool)
+            ge_judged, ge_bad = np.ones(n, dtype=bool) if refused is None else ~refused, np.zeros(n, dtype=bool)
             ge_bad[ge_judged] = lost
         else:
             p: np.ndarray | float = comms.loss
@@ -157,14 +169,13 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
             draws = _at(live, pairs.loss_draws) if pairs.loss_draws is not None else uniforms(seq_hashes(k, q, _LOSS))
             lost = draws < p
         if np.count_nonzero(lost):
-            causes[lost if live is None else live[lost]] = LOSS
-            live = (causes == DELIVERED).nonzero()[0]
+            live = (~lost).nonzero()[0] if live is None else live[~lost]
     lo, hi = _delay_window(comms.latency, comms.jitter, dt)
     due = pairs.ticks + lo if isinstance(pairs.ticks, int) else _at(live, pairs.ticks) + lo
     if hi != lo:
         u = uniforms(seq_hashes(_at(live, links), _at(live, pairs.seqs), _DELAY))
         due = due + (u * (hi - lo + 1)).astype(np.int64)
-    return Verdicts(causes, live, due, ge_judged, ge_bad)
+    return Verdicts(n, refused, live, due, ge_judged, ge_bad)
 
 
 def _at(live: np.ndarray | None, column: np.ndarray) -> np.ndarray:
@@ -257,9 +268,16 @@ class Offer:
     by_sender: dict[int, Nbr]
     links: RadioLinks | None
     senders: np.ndarray = field(init=False)  # int64, `by_sender`'s keys in its order
+    msgs: np.ndarray = field(init=False)  # object, its values
+    seqs: np.ndarray = field(init=False)  # int64, their sequence numbers
+    by_id: bool = field(init=False)  # the senders are 0, 1, 2, ...: the arrays are by id too
 
     def __post_init__(self) -> None:
-        self.senders = np.fromiter(self.by_sender, dtype=np.int64, count=len(self.by_sender))
+        k = len(self.by_sender)
+        self.senders = np.fromiter(self.by_sender, dtype=np.int64, count=k)
+        self.msgs = np.fromiter(self.by_sender.values(), dtype=object, count=k)
+        self.seqs = np.fromiter((m.seq for m in self.by_sender.values()), dtype=np.int64, count=k)
+        self.by_id = list(self.by_sender) == list(range(k))
 
 
 @dataclass
@@ -337,7 +355,7 @@ class Radios:
         """`links`' entries (kept for the links last asked about: links never change once made)."""
         if self._entries_of is None or self._entries_of.links is not links:
             counts = links.starts[1:] - links.starts[:-1]
-            receivers = np.repeat(self._edges[:-1], counts)
+            receivers = self._edges[:-1].repeat(counts)
             unheard = np.maximum(0, self.n - 1 - counts)
             self._entries_of = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
         return self._entries_of
@@ -353,7 +371,7 @@ class Radios:
         if self.draws is None:
             return None
         assert self.table is not None
-        block = seqs // DRAW_BLOCK
+        block, at = np.divmod(seqs, DRAW_BLOCK)
         stale = self.drawn[codes] != block
         if np.count_nonzero(stale):
             stale = stale.nonzero()[0]
@@ -361,7 +379,7 @@ class Radios:
             q = blocks[:, None] * DRAW_BLOCK + np.arange(DRAW_BLOCK)
             self.draws[rows] = uniforms(seq_hashes(self.table[rows][:, None], q, _LOSS))
             self.drawn[rows] = blocks
-        return self.draws[codes, seqs % DRAW_BLOCK]
+        return self.draws[codes, at]
 
     def step(
         self, tick: int, ids: list[int], xs: list[float], ys: list[float], links: RadioLinks, offers: list[Offer]
@@ -410,10 +428,11 @@ class Radios:
         if not len(rec):
             return
         c.judged += len(rec)
-        msg_of = np.empty(n, dtype=object)
-        msg_of[senders] = np.fromiter(by_sender.values(), dtype=object, count=len(senders))
-        seq_of = np.zeros(n, dtype=np.int64)
-        seq_of[senders] = [m.seq for m in by_sender.values()]
+        if offer.by_id:
+            msg_of, seq_of = offer.msgs, offer.seqs
+        else:
+            msg_of, seq_of = np.empty(n, dtype=object), np.zeros(n, dtype=np.int64)
+            msg_of[senders], seq_of[senders] = offer.msgs, offer.seqs
         pairs = Pairs(snd, rec, seq_of[snd], t, links=self._link_keys(rec, snd, codes))
         if math.isfinite(comms.bandwidth):
             size_of = np.zeros(n, dtype=np.int64)
@@ -446,7 +465,7 @@ class Radios:
                     self.ge[k] = (q, bad)
         kept, dues = verdicts.kept, verdicts.kept_dues
         if kept is not None:
-            refused = int(np.count_nonzero(verdicts.causes == BANDWIDTH))
+            refused = 0 if verdicts.refused is None else int(np.count_nonzero(verdicts.refused))
             c.dropped["bandwidth"] += refused
             c.dropped["loss"] += len(rec) - len(kept) - refused
             if not len(kept):
@@ -513,4 +532,4 @@ class Radios:
             if not (link[1:] > link[:-1]).all():  # else in order already (as one tick's links list them)
                 order = np.lexsort((cols[3], cols[2], receivers))
                 receivers, msgs = receivers[order], msgs[order]
-        return msgs.tolist(), np.searchsorted(receivers, self._edges).tolist()
+        return msgs.tolist(), receivers.searchsorted(self._edges).tolist()
