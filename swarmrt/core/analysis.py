@@ -20,6 +20,7 @@ from swarmrt.core.summary import AgentRow, Behaviour, Collisions, Dropped, Messa
 BEHAVIOUR_SAMPLE_S = 0.5  # s of sim time between samples of the swarm-behaviour figures
 SETTLED_FRACTION = 0.2  # the "settled" figures cover the last fifth of the run
 BOUND_MARGIN = 1e-6  # m: a lower bound's slack, far above a distance's rounding error
+OBSTACLE_REACH = 1.0  # m beyond the running minima up to which obstacle distances are looked for
 CLOSURE_AGENTS = 32  # agents up to which `largest_linked` squares the links matrix (faster there)
 
 
@@ -132,7 +133,10 @@ class ObstacleMinimum(_RunningMinimum):
     """Each agent's running minimum distance to the obstacles.
 
     The signed distance to the obstacles is 1-Lipschitz: it changes by at most how far the
-    agent moved, so the slack is the agent's path.
+    agent moved, so the slack is the agent's path. Distances are looked for only up to
+    OBSTACLE_REACH beyond the largest minimum among the evaluated agents (a search of the
+    obstacles near the points, several times cheaper than an unbounded one): a distance
+    beyond cannot lower a minimum, and the reach is a lower bound on it.
     """
 
     BATCH = 128  # pending agents stay due until evaluated: past ~128 points more are evaluated than saved
@@ -158,10 +162,11 @@ class ObstacleMinimum(_RunningMinimum):
             self._pending(len(agents))
 
     def _evaluate(self, agents: np.ndarray) -> np.ndarray:
-        distance, _ = self.obstacles.surface_distance(np.concatenate(self._points))
+        reach = float(self._minimum[agents].max()) + OBSTACLE_REACH  # inf (unbounded) until all are known
+        distance, _ = self.obstacles.surface_distance(np.concatenate(self._points), reach)  # inf beyond reach
         self._points = []
         np.minimum.at(self._minimum, agents, distance)
-        return distance
+        return np.minimum(distance, reach)
 
 
 def square_distances(rows: np.ndarray, pos: np.ndarray) -> np.ndarray:
