@@ -348,12 +348,14 @@ class RunAnalysis:
         self._truths.append(truth)
         if len(self._truths) >= self._batch:
             self._measure()
-        pairs = {(a, b) for a, b in truth.contact_agent}
-        self.collisions["agent_agent"] += len(pairs - self.pairs_in_contact)
-        self.pairs_in_contact = pairs
-        touching = set(truth.contact_obstacle)
-        self.collisions["agent_obstacle"] += len(touching - self.obstacle_contact)
-        self.obstacle_contact = touching
+        if truth.contact_agent or self.pairs_in_contact:  # else no contact now or before
+            pairs = {(a, b) for a, b in truth.contact_agent}
+            self.collisions["agent_agent"] += len(pairs - self.pairs_in_contact)
+            self.pairs_in_contact = pairs
+        if truth.contact_obstacle or self.obstacle_contact:
+            touching = set(truth.contact_obstacle)
+            self.collisions["agent_obstacle"] += len(touching - self.obstacle_contact)
+            self.obstacle_contact = touching
 
     def _measure(self) -> None:
         """Measure the truths added since the last time, all their ticks at once."""

@@ -45,7 +45,10 @@ class Medium:
             self.refused += 1
             return False
         self.last_carried[sender] = msg.tick
-        self.air.setdefault(msg.tick, {})[sender] = msg
+        on_air = self.air.get(msg.tick)
+        if on_air is None:
+            self.air[msg.tick] = on_air = {}
+        on_air[sender] = msg
         self.carried += 1
         return True
 
