@@ -43,10 +43,11 @@ def walk(info: WorldInfo, seed: int, ticks: int, scale: float, jump: float) -> l
 
 
 def fed(info: WorldInfo, walk_pos: list[np.ndarray], batch: int | None = None) -> RunAnalysis:
-    """`batch`: how much pending work evaluates the minima (None: the default)."""
+    """`batch`: how much pending work evaluates the minima, and how many ticks of truths are
+    measured at once (None: the defaults)."""
     analysis = RunAnalysis(info)
     if batch is not None:
-        analysis.obstacle_minimum.BATCH = analysis.separation_minimum.BATCH = batch
+        analysis.obstacle_minimum.BATCH = analysis.separation_minimum.BATCH = analysis.batch_ticks = batch
     for k, pos in enumerate(walk_pos):
         analysis.add_truth(truth_at(k, info.dt, pos))
     return analysis

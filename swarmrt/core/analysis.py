@@ -298,7 +298,7 @@ class RunAnalysis:
     ticks would cost numpy's per-call overhead many times over), and whenever a figure is
     read or the goal changes; every figure comes out as if measured tick by tick."""
 
-    TRUTH_BATCH = 256  # agent-ticks of truths measured at once
+    TRUTH_BATCH = 1024  # agent-ticks of truths measured at once
 
     def __init__(self, info: WorldInfo):
         self.info = info
@@ -326,7 +326,7 @@ class RunAnalysis:
         self._final_vel = np.zeros((2, self.n))  # (2, N): transposed only when read
         self.unusable_truths = 0  # truths of the wrong size or with non-finite states: dropped, counted
         self._truths: list[Truth] = []  # usable, not measured yet
-        self._batch = max(1, self.TRUTH_BATCH // max(1, self.n))
+        self.batch_ticks = max(1, self.TRUTH_BATCH // max(1, self.n))  # ticks of truths measured at once
         self.set_goal(None)
 
     def set_goal(self, goal: Goal | None) -> None:
@@ -346,7 +346,7 @@ class RunAnalysis:
             return
         self.last_tick, self.last_t = truth.tick, truth.t
         self._truths.append(truth)
-        if len(self._truths) >= self._batch:
+        if len(self._truths) >= self.batch_ticks:
             self._measure()
         if truth.contact_agent or self.pairs_in_contact:  # else no contact now or before
             pairs = {(a, b) for a, b in truth.contact_agent}
