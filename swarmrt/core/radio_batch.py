@@ -94,7 +94,7 @@ def link_uniforms(seed: int, senders, receivers, seqs, stream: int) -> np.ndarra
     return uniforms(link_hashes(seed, senders, receivers, seqs, stream))
 
 
-@dataclass
+@dataclass(slots=True)
 class Pairs:
     """Broadcasts to judge, one per (sender, receiver) pair, in the order a radio offers them."""
 
@@ -110,7 +110,7 @@ class Pairs:
     loss_draws: np.ndarray | None = None  # the pairs' loss uniforms (else drawn from the hash)
 
 
-@dataclass
+@dataclass(slots=True)
 class Verdicts:
     """The pairs refused for bandwidth, the delivered ones and their due ticks; the rest
     are lost."""
@@ -209,7 +209,7 @@ DRAW_BLOCK = 64  # a link's loss uniforms drawn at once, for this many sequence 
 DRAW_TABLE = 1 << 18  # links times DRAW_BLOCK up to which a run keeps them
 
 
-@dataclass
+@dataclass(slots=True)
 class Held:
     """Judged broadcasts waiting for their delivery tick, one column per (message, receiver)."""
 
@@ -259,7 +259,7 @@ class Held:
         return self.cols[3]
 
 
-@dataclass
+@dataclass(slots=True)
 class Offer:
     """One tick's broadcasts for the receivers' radios: by sender, and who heard whom then
     (the world's links of that tick; None once it no longer keeps them)."""
@@ -280,7 +280,7 @@ class Offer:
         self.by_id = list(self.by_sender) == list(range(k))
 
 
-@dataclass
+@dataclass(slots=True)
 class _Stepped:
     """Which receivers stepped at a tick, and where they were (their radios' own memory)."""
 
@@ -297,7 +297,7 @@ class _Stepped:
         return x, y
 
 
-@dataclass
+@dataclass(slots=True)
 class _Entries:
     """A links list's entries: its receivers and senders, the entries' link numbers
     (receiver * n + sender) and each receiver's count of the agents it does not hear."""
