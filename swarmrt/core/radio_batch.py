@@ -106,7 +106,8 @@ class Pairs:
     distances: list[float] | None = None  # needed by the distance loss model
     memo_at: np.ndarray | None = None  # int64 Gilbert-Elliott memo per pair (NO_MEMO: none)
     memo_bad: np.ndarray | None = None  # bool
-    links: np.ndarray | None = None  # the pairs' `link_keys` (else made from the seed)
+    keys: np.ndarray | None = None  # the senders' `sender_keys` (else made from the seed)
+    links: np.ndarray | None = None  # the pairs' `link_keys` (else made from the keys when first needed)
     loss_draws: np.ndarray | None = None  # the pairs' loss uniforms (else drawn from the hash)
 
 
@@ -142,7 +143,6 @@ class Verdicts:
 def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: Pairs) -> Verdicts:
     """`Radio.judge` of every pair, for receivers sharing `comms` (Gilbert-Elliott from the given memo)."""
     n = len(pairs.senders)
-    links = pairs.links if pairs.links is not None else link_keys(sender_keys(seed, pairs.senders), pairs.receivers)
     live: np.ndarray | None = None  # the pairs not dropped yet, if not all of them
     refused = ge_judged = ge_bad = None
     if math.isfinite(comms.bandwidth):  # `bandwidth_admits`, step for step
@@ -154,10 +154,12 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
             refused = over
             live = (~over).nonzero()[0]
     if comms.loss > 0.0:
-        k, q = _at(live, links), _at(live, pairs.seqs)
+        q = _at(live, pairs.seqs)
         if comms.loss_model == "gilbert_elliott":
             assert pairs.memo_at is not None and pairs.memo_bad is not None
-            lost = _ge_bad(comms, k, q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad))
+            lost = _ge_bad(
+                comms, _at(live, _links(seed, pairs)), q, _at(live, pairs.memo_at), _at(live, pairs.memo_bad)
+            )
             ge_judged, ge_bad = np.ones(n, dtype=bool) if refused is None else ~refused, np.zeros(n, dtype=bool)
             ge_bad[ge_judged] = lost
         else:
@@ -166,16 +168,27 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
                 assert pairs.distances is not None
                 at = range(n) if live is None else live.tolist()
                 p = np.array([distance_loss(comms.loss, pairs.distances[i], comms.range) for i in at])
-            draws = _at(live, pairs.loss_draws) if pairs.loss_draws is not None else uniforms(seq_hashes(k, q, _LOSS))
+            if pairs.loss_draws is not None:
+                draws = _at(live, pairs.loss_draws)
+            else:
+                draws = uniforms(seq_hashes(_at(live, _links(seed, pairs)), q, _LOSS))
             lost = draws < p
         if np.count_nonzero(lost):
             live = (~lost).nonzero()[0] if live is None else live[~lost]
     lo, hi = _delay_window(comms.latency, comms.jitter, dt)
     due = pairs.ticks + lo if isinstance(pairs.ticks, int) else _at(live, pairs.ticks) + lo
     if hi != lo:
-        u = uniforms(seq_hashes(_at(live, links), _at(live, pairs.seqs), _DELAY))
+        u = uniforms(seq_hashes(_at(live, _links(seed, pairs)), _at(live, pairs.seqs), _DELAY))
         due = due + (u * (hi - lo + 1)).astype(np.int64)
     return Verdicts(n, refused, live, due, ge_judged, ge_bad)
+
+
+def _links(seed: int, pairs: Pairs) -> np.ndarray:
+    """The pairs' `link_keys`, made once when a decision first needs them."""
+    if pairs.links is None:
+        keys = pairs.keys if pairs.keys is not None else sender_keys(seed, pairs.senders)
+        pairs.links = link_keys(keys, pairs.receivers)
+    return pairs.links
 
 
 def _at(live: np.ndarray | None, column: np.ndarray) -> np.ndarray:
@@ -433,7 +446,11 @@ class Radios:
         else:
             msg_of, seq_of = np.empty(n, dtype=object), np.zeros(n, dtype=np.int64)
             msg_of[senders], seq_of[senders] = offer.msgs, offer.seqs
-        pairs = Pairs(snd, rec, seq_of[snd], t, links=self._link_keys(rec, snd, codes))
+        pairs = Pairs(snd, rec, seq_of[snd], t)
+        if self.table is not None:
+            pairs.links = self.table[codes]
+        else:
+            pairs.keys = self.keys[snd]
         if math.isfinite(comms.bandwidth):
             size_of = np.zeros(n, dtype=np.int64)
             size_of[senders] = [frame_size(m) for m in by_sender.values()]
