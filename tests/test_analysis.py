@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarmrt.config.world import load_world
-from swarmrt.core.analysis import RunAnalysis, SeparationMinimum
+from swarmrt.core.analysis import RunAnalysis, SeparationMinimum, largest_closed, largest_linked, square_distances_all
 from swarmrt.core.messages import Truth, WorldInfo
 from swarmrt.core.world_model import WorldModel
 
@@ -43,10 +43,11 @@ def walk(info: WorldInfo, seed: int, ticks: int, scale: float, jump: float) -> l
 
 
 def fed(info: WorldInfo, walk_pos: list[np.ndarray], batch: int | None = None) -> RunAnalysis:
-    """`batch`: how much pending work evaluates the minima (None: the default)."""
+    """`batch`: how much pending work evaluates the minima, and how many ticks of truths are
+    measured at once (None: the defaults)."""
     analysis = RunAnalysis(info)
     if batch is not None:
-        analysis.obstacle_minimum.BATCH = analysis.separation_minimum.BATCH = batch
+        analysis.obstacle_minimum.BATCH = analysis.separation_minimum.BATCH = analysis.batch_ticks = batch
     for k, pos in enumerate(walk_pos):
         analysis.add_truth(truth_at(k, info.dt, pos))
     return analysis
@@ -140,7 +141,7 @@ def test_a_tick_with_a_nan_or_inf_position_spoils_that_ticks_pair_minimum_only()
             separation.BATCH = batch
             previous = None
             for pos in walk_pos:
-                separation.add(pos, None if previous is None else np.hypot(*(pos - previous).T))
+                separation.add(pos[None], None if previous is None else np.hypot(*(pos - previous).T)[None])
                 previous = pos
             assert separation.minimum == expected
 
@@ -163,3 +164,29 @@ def test_a_truth_with_a_non_finite_state_or_the_wrong_size_is_dropped_and_counte
     assert analysis.summary()["rejected_messages"] == clean.summary()["rejected_messages"] + 3
     assert np.array_equal(analysis.min_obstacle_distance, clean.min_obstacle_distance)
     assert analysis.min_separation == clean.min_separation
+
+
+def groups_by_union_find(near: np.ndarray) -> int:
+    """The largest connected group, by merging linked agents' groups one link at a time."""
+    group = list(range(len(near)))
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for i, j in zip(*np.nonzero(near)):
+        group[root(int(i))] = root(int(j))
+    sizes = [root(i) for i in range(len(near))]
+    return max((sizes.count(r) for r in set(sizes)), default=0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(n=st.integers(0, 45), seed=st.integers(0, 2**32 - 1), reach=st.floats(0.0, 6.0))
+def test_the_largest_group_is_the_union_find_one_by_closure_and_by_search(n, seed, reach):
+    """Up to CLOSURE_AGENTS agents the links' closure answers, above them a search: both
+    find the union-find's largest group."""
+    pos = np.random.default_rng(seed).uniform(0.0, 10.0, (n, 2))
+    near = square_distances_all(pos) <= reach * reach
+    assert largest_linked(near) == groups_by_union_find(near)
+    assert largest_closed(near) == groups_by_union_find(near)
