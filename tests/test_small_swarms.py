@@ -97,6 +97,33 @@ def test_contact_search_with_nothing_near_answers_as_the_full_search(world, max_
         assert same_bits(closest[n], np.array(at, dtype=float))
 
 
+@EXAMPLES
+@given(worlds(), coordinate(0.0, 0.3), st.integers(0, 2**32 - 1))
+def test_no_point_of_a_free_cell_has_a_surface_within_reach(world, max_range, seed):
+    """The contact search's table of free cells: every point of a free cell, its corners
+    included, has nothing within max_range, so answering for it without the search is exact."""
+    obstacles, _, _ = world
+    edges_x, edges_y, free = obstacles._free_cells(max_range)
+    i, j = free.nonzero()
+    rng = np.random.default_rng(seed)
+    for k in rng.permutation(len(i))[:20]:
+        x0, x1, y0, y1 = edges_x[i[k] - 1], edges_x[i[k]], edges_y[j[k] - 1], edges_y[j[k]]
+        points = [(x0, y0), (x1, y1), (x0, y1), (x1, y0), (rng.uniform(x0, x1), rng.uniform(y0, y1))]
+        for x, y in points:
+            assert ref.surface_distance(obstacles, x, y, max_range)[0] == math.inf
+
+
+def test_a_swarm_in_free_cells_is_answered_without_the_search():
+    obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
+    pos = np.array([[5.0, 5.0], [9.0, 5.0]])
+    assert obstacles._in_free_cells(pos, 0.2)
+    assert not obstacles._in_free_cells(np.vstack([pos, [[15.0, 13.9]]]), 0.2)  # by the circle
+    assert not obstacles._in_free_cells(np.vstack([pos, [[19.9, 5.0]]]), 0.2)  # by a wall
+    assert not obstacles._in_free_cells(np.vstack([pos, [[25.0, 5.0]]]), 0.2)  # out of the bounds
+    distance, closest = obstacles.surface_distance(pos, 0.2)
+    assert np.isinf(distance).all() and np.isnan(closest).all()
+
+
 MODELS = ("double_integrator", "differential_drive", "car")
 
 

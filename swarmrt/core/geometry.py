@@ -11,7 +11,7 @@ Units are metres and radians.
 
 from __future__ import annotations
 
-import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,10 +22,10 @@ from swarmrt.core.grid import CellLists, canonical, grown, ragged
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
 _GRID_CELLS = 256  # an obstacle grid's cells are at least 1/256 of the bounds' longer side
 _GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
-_WALL_AXES = np.array([0, 1, 0, 1])  # the axis each bounds wall (left, bottom, right, top) is across
-_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # and its inward direction along it
+_INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # each bounds wall's (left, bottom, right, top) inward direction
 _DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
 _DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
+_ROUNDING = 1e-9  # free cells keep this much more clear (relative to the coordinates) than rounding needs
 
 
 def wrap_angle(angles):
@@ -87,12 +87,12 @@ def _ray_circle_hits(origins, ux, uy, owner, discs, max_range: float):
     """(N, R) nearest entry of each origin's rays into its discs (rows grouped by owner)."""
     dx = discs[:, 0] - origins[owner, 0]
     dy = discs[:, 1] - origins[owner, 1]
-    near = np.flatnonzero(rays.disc_in_reach(dx * dx + dy * dy, discs[:, 2], max_range))
-    owner, discs = owner[near], discs[near]
-    mx = origins[owner, 0, None] - discs[:, 0, None]
-    my = origins[owner, 1, None] - discs[:, 1, None]
-    radius = discs[:, 2, None]
-    entry = rays.ray_circle_entry(mx, my, ux[owner], uy[owner], mx * mx + my * my - radius * radius)
+    centre_sq = dx * dx + dy * dy
+    radius = discs[:, 2]
+    near = np.flatnonzero(centre_sq <= rays.disc_reach_sq(radius, max_range))
+    owner, radius = owner[near], radius[near]
+    clearance = centre_sq[near] - radius * radius
+    entry = rays.ray_circle_entry(dx[near, None], dy[near, None], ux[owner], uy[owner], clearance[:, None])
     return _min_per_owner(owner, entry, ux.shape)
 
 
@@ -184,11 +184,16 @@ class Obstacles:
     _first_edge: np.ndarray = field(init=False, repr=False)  # (P + 1,) polygon p: [first[p], first[p+1])
     _boxes: np.ndarray = field(init=False, repr=False)  # (C + P, 4) bounding boxes, for the grid
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
+    _solid_discs: np.ndarray = field(init=False, repr=False)  # (S, 3) those circles
+    _circle_reaches: dict = field(init=False, repr=False)  # max_range -> (S,) rays.disc_reach_sq of them
+    _segment_rays: np.ndarray = field(init=False, repr=False)  # (S, 4) each segment's ax, ay, bx - ax, by - ay
     _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
     _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
     _polygon_ends: tuple = field(init=False, repr=False)  # their ax, ay, bx, by, each (P, V)
     _polygon_real: np.ndarray = field(init=False, repr=False)  # (P, V) False where padded
     _grids: dict = field(init=False, repr=False)  # grid cell size -> CellLists of _boxes
+    _free_tables: dict = field(init=False, repr=False)  # max_range -> _free_cells
+    _bounds_corners: np.ndarray = field(init=False, repr=False)  # (2, 2) xmin, ymin; xmax, ymax
     _span: float = field(init=False, repr=False)  # the bounds' longer side
     _cell_floor: float = field(init=False, repr=False)  # the smallest cell (and first reach) used
 
@@ -230,11 +235,17 @@ class Obstacles:
             "_first_edge": np.searchsorted(self.edge_polygon, np.arange(len(self.polygons) + 1)),
             "_boxes": np.vstack(boxes),
             "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
+            "_solid_discs": self.circles[self.circles[:, 2] > 0.0],
+            "_circle_reaches": {},
             "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
+            "_free_tables": {},
+            "_bounds_corners": np.array([[xmin, ymin], [xmax, ymax]]),
             "_span": max(xmax - xmin, ymax - ymin),
             "_cell_floor": max(xmax - xmin, ymax - ymin) / _GRID_CELLS,
         }
+        segments = derived["_segments"]
+        derived["_segment_rays"] = np.column_stack([segments[:, :2], segments[:, 2:] - segments[:, :2]])
         for name, value in derived.items():
             object.__setattr__(self, name, value)
         for name, value in self._polygon_table().items():
@@ -258,7 +269,7 @@ class Obstacles:
         """(query, obstacle) of the circles and polygons that can be within reach of each point or
         contain it: a superset (the grid's cells), grouped by query, repeats possible."""
         count = len(self._boxes)
-        if not np.isfinite(reach):
+        if not math.isfinite(reach):
             return np.divmod(np.arange(len(points) * count), max(count, 1))
         return self._grid(reach).near(points, reach)
 
@@ -271,6 +282,41 @@ class Obstacles:
                 self._grids.clear()
             grid = self._grids[cell] = CellLists(self._boxes, cell)
         return grid
+
+    def _in_free_cells(self, points, max_range: float) -> bool:
+        """Whether every point lies in a cell of `_free_cells(max_range)`: then _surface_within's
+        exact test finds nothing near either, so its answer is known without it."""
+        edges_x, edges_y, free = self._free_cells(max_range)
+        return bool(free[np.searchsorted(edges_x, points[:, 0]), np.searchsorted(edges_y, points[:, 1])].all())
+
+    def _free_cells(self, max_range: float):
+        """(x edges, y edges, free) of a table over the bounds, made once per max_range: cell
+        (i, j) spans edges [i - 1, i] x [j - 1, j] (searchsorted finds it) and is free where no
+        point in it can meet an obstacle's box or come within max_range of a bounds wall's line,
+        as _surface_within tests them (with their slack, and a margin for their rounding).
+        Beyond the edges (the first and last row and column) nothing is free."""
+        table = self._free_tables.get(max_range)
+        if table is not None:
+            return table
+        if len(self._free_tables) >= _GRIDS_KEPT:
+            self._free_tables.clear()
+        xmin, ymin, xmax, ymax = self.bounds
+        cell = self._cell_floor
+        edges = [lo + cell * np.arange(math.ceil((hi - lo) / cell) + 1) for lo, hi in ((xmin, xmax), (ymin, ymax))]
+        margin = _ROUNDING * (1.0 + max(map(abs, self.bounds)) + max_range)
+        box_reach = grown(max_range, self._grid(max_range).span) + margin
+        wall_reach = grown(max_range, self._span) + margin
+        blocked = []
+        for axis, (edge, lo, hi) in enumerate(zip(edges, (xmin, ymin), (xmax, ymax))):
+            low, high = edge[:-1], edge[1:]  # each cell's extent along the axis
+            box_low, box_high = self._boxes[:, axis, None], self._boxes[:, axis + 2, None]
+            near_box = (box_low <= high + box_reach) & (box_high >= low - box_reach)
+            blocked.append((near_box.astype(np.int64), (low - lo <= wall_reach) | (hi - high <= wall_reach)))
+        (near_x, wall_x), (near_y, wall_y) = blocked
+        free = np.zeros((len(edges[0]) + 1, len(edges[1]) + 1), dtype=bool)
+        free[1:-1, 1:-1] = ((near_x.T @ near_y) == 0) & ~wall_x[:, None] & ~wall_y
+        table = self._free_tables[max_range] = (edges[0], edges[1], free)
+        return table
 
     def _split(self, query, obstacle):
         """Candidate pairs split into (query, circle) and (query, polygon)."""
@@ -320,11 +366,15 @@ class Obstacles:
     def _wall_gaps(self, points) -> np.ndarray:
         """(N, 4) distance of each point from each bounds wall's line (left, bottom, right, top),
         negative on the outer side."""
-        return (points[:, _WALL_AXES] - self.bounds) * _INWARD
+        return self._wall_offsets(points) * _INWARD
+
+    def _wall_offsets(self, points) -> np.ndarray:
+        """(N, 4) each point's x - xmin, y - ymin, x - xmax, y - ymax: the wall gaps up to sign."""
+        return (points[:, None] - self._bounds_corners).reshape(-1, _BOUNDS_WALLS)
 
     def _walls_within(self, points, reach: float) -> np.ndarray:
         """(N, 4) whether each bounds wall's line lies within reach of each point."""
-        return np.abs(self._wall_gaps(points)) <= grown(reach, self._span)
+        return np.abs(self._wall_offsets(points)) <= grown(reach, self._span)
 
     def _outside_bounds(self, points) -> np.ndarray:
         xmin, ymin, xmax, ymax = self.bounds
@@ -341,7 +391,7 @@ class Obstacles:
         distance is inf and the point nan: only obstacles near each point are looked at.
         """
         points = np.asarray(points, dtype=float).reshape(-1, 2)
-        if np.isfinite(max_range):
+        if math.isfinite(max_range):
             return self._surface_within(points, max_range)
         # Search outwards: a point is done once its nearest surface lies within the reach looked
         # at, since nothing farther can be nearer. The bounds are never farther than half their
@@ -363,8 +413,10 @@ class Obstacles:
     def _surface_within(self, points, max_range: float):
         """surface_distance looking only at the obstacles that can be within max_range."""
         dense = len(points) * (len(self.circles) + self._polygon_edges.size) <= _DENSE_SURFACE
+        if dense and math.isfinite(max_range) and self._in_free_cells(points, max_range):
+            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         if dense:  # the candidates as a matrix (None: all)
-            candidate = self._grid(max_range).meets(points, max_range) if np.isfinite(max_range) else None
+            candidate = self._grid(max_range).meets(points, max_range) if math.isfinite(max_range) else None
             nothing = candidate is not None and not candidate.any()
         else:
             query, obstacle = self._near(points, max_range)
@@ -463,51 +515,67 @@ class Obstacles:
         return np.where(nearest <= max_range, nearest, np.inf)
 
     def _cast_dense(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
-        """cast_rays over every (candidate, ray) at once, with the sparse path's candidates (the
-        grid's box test, the walls' and discs' bounds, the body pairs or else every other body)
-        and its arithmetic, so the minima are the same floats: for few rays a few
-        larger array operations cost less than many small ones. Rows are candidates and columns
-        rays, so every operation runs along contiguous rows."""
-        per_origin = ux.shape[1]
-        ox, oy = origins[:, 0, None], origins[:, 1, None]
-        along = origins[:, 0].repeat(per_origin), origins[:, 1].repeat(per_origin), ux.ravel(), uy.ravel()
-        meets = self._grid(max_range).meets(origins, max_range)
-        hits = []
-        discs = self._dense_discs(meets[:, self._solid], bodies, body_radius, self_index, body_pairs)
+        """cast_rays for few rays: the sparse path's candidates found as matrices (the grid's box
+        test of every origin against every obstacle, the walls' bounds, the body pairs or else
+        every other body), then its arithmetic on just the (origin, candidate) pairs they allow,
+        every ray of an origin at once, and one minimum per ray: the same floats, for few rays
+        in far fewer numpy calls than through the grid."""
+        meets = self._grid(max_range).meets(origins, max_range)  # (N, C + P)
+        walls = self._walls_within(origins, max_range)
+        origin, segment = np.concatenate([meets[:, self._edge_box], walls], axis=1).nonzero()
+        owners, entries = [], []
+        if len(origin):
+            ends = self._segment_rays[segment]
+            w = ends[:, :2] - origins[origin]
+            u, v = ux.take(origin, 0), uy.take(origin, 0)
+            owners.append(origin)
+            entries.append(rays.ray_segment_entry(w[:, :1], w[:, 1:], u, v, ends[:, 2:3], ends[:, 3:]))
+        discs = self._disc_pairs(origins, meets, max_range, bodies, body_radius, self_index, body_pairs)
         if discs is not None:
-            cx, cy, radius, candidate, own = discs
-            hits.append(rays.disc_hits(ox, oy, *along, cx, cy, radius, candidate, own, max_range))
-        candidate = np.concatenate([meets[:, self._edge_box], self._walls_within(origins, max_range)], axis=1)
-        used = np.flatnonzero(candidate.any(axis=0))
-        if len(used):
-            hidden_ox = rays.hidden(candidate[:, used], ox, per_origin)
-            hits.append(rays.ray_segment_entry(hidden_ox, *along[1:], *self._segments[used].T[..., None]).min(axis=0))
-        return (functools.reduce(np.minimum, hits, np.full(ux.size, np.inf)) + 0.0).reshape(ux.shape)
+            origin, dx, dy, clearance = discs
+            owners.append(origin)
+            entries.append(rays.ray_circle_entry(dx, dy, ux.take(origin, 0), uy.take(origin, 0), clearance))
+        nearest = np.full(ux.shape, np.inf)
+        if len(owners) == 1:
+            np.minimum.at(nearest, owners[0], entries[0])
+        elif owners:
+            np.minimum.at(nearest, np.concatenate(owners), np.concatenate(entries))
+        return nearest + 0.0  # a -0.0 minimum turns 0.0, as the sparse path's
 
-    def _dense_discs(self, circles, bodies, body_radius: float, self_index, body_pairs):
-        """What a dense cast tests for discs, in one pass: the solid circles any origin may hit
-        (`circles` (N, C): their box test), then the other bodies (those of body_pairs if given,
-        as the sparse path takes them); as (cx, cy, radius, candidate (N, K) or None for all,
-        each origin's own disc or None), or None if there are none."""
-        cx, cy, radius = self.circles[self._solid].T
-        some = circles.any()
-        if bodies is None or not len(bodies):
-            return (cx, cy, radius, circles, None) if some else None
-        others, own = None, self_index
-        if body_pairs is not None:
-            others, own = np.zeros((len(circles), len(bodies)), dtype=bool), None
-            others[body_pairs] = True
-        if not some:
-            return bodies[:, 0], bodies[:, 1], body_radius, others, own
-        if others is None:
-            others = np.ones((len(circles), len(bodies)), dtype=bool)
-        return (
-            np.concatenate([cx, bodies[:, 0]]),
-            np.concatenate([cy, bodies[:, 1]]),
-            np.concatenate([radius, np.full(len(bodies), body_radius)]),
-            np.concatenate([circles, others], axis=1),
-            None if own is None else np.asarray(own) + len(cx),
-        )
+    def _disc_pairs(self, origins, meets, max_range: float, bodies, body_radius: float, self_index, body_pairs):
+        """For a dense cast, the (origin, disc) pairs within reach: the solid circles whose boxes
+        `meets` (N, C + P) lets through, then the other bodies (those of body_pairs if given, as
+        the sparse path takes them); as (origin (K,), then (K, 1) each: dx, dy from the origin to
+        the centre and the clearance dx² + dy² - radius²), or None if there are none."""
+        groups = []
+        origin, circle = meets[:, self._solid].nonzero()
+        if len(origin):
+            circles = self._solid_discs[circle]
+            reach_sq = self._circle_reach_sq(max_range)[circle]
+            groups.append(_discs_within(origins, origin, circles[:, :2], circles[:, 2], reach_sq))
+        if bodies is not None and len(bodies):
+            if body_pairs is not None:
+                origin, body = body_pairs
+            else:
+                others = np.ones((len(origins), len(bodies)), dtype=bool)
+                if self_index is not None:
+                    others[np.arange(len(origins)), self_index] = False
+                origin, body = others.nonzero()
+            reach_sq = rays.disc_reach_sq(body_radius, max_range)
+            groups.append(_discs_within(origins, origin, bodies[body], body_radius, reach_sq))
+        groups = [group for group in groups if len(group[0])]
+        if len(groups) > 1:
+            return tuple(np.concatenate(parts) for parts in zip(*groups))
+        return groups[0] if groups else None
+
+    def _circle_reach_sq(self, max_range: float) -> np.ndarray:
+        """rays.disc_reach_sq of every solid circle for rays of max_range, made once per max_range."""
+        reach_sq = self._circle_reaches.get(max_range)
+        if reach_sq is None:
+            if len(self._circle_reaches) >= _GRIDS_KEPT:
+                self._circle_reaches.clear()
+            reach_sq = self._circle_reaches[max_range] = rays.disc_reach_sq(self._solid_discs[:, 2], max_range)
+        return reach_sq
 
     def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """cast_rays on the flat (origin, candidate) pairs the grids propose."""
@@ -524,8 +592,10 @@ class Obstacles:
         pair, edge, _ = self._edges_of(polygon)
         wall_owner, wall = self._walls_within(origins, max_range).nonzero()
         owner, segment = _merged([pq[pair], wall_owner], [edge, len(self.edges) + wall])
-        ends = self._segments[segment].T[:, :, None]
-        entry = rays.ray_segment_entry(origins[owner, 0, None], origins[owner, 1, None], ux[owner], uy[owner], *ends)
+        ax, ay, ex, ey = self._segment_rays[segment].T[:, :, None]
+        wx = ax - origins[owner, 0, None]
+        wy = ay - origins[owner, 1, None]
+        entry = rays.ray_segment_entry(wx, wy, ux[owner], uy[owner], ex, ey)
         return np.minimum(circle_hits, _min_per_owner(owner, entry, ux.shape))
 
     def nearest_points(self, points, max_range: float):
@@ -549,6 +619,19 @@ class Obstacles:
         surface = np.concatenate([circle_surface[near_circle], polygon_surface[near_polygon], wall_surface[wq, wall]])
         order = canonical(owner, number, len(self._boxes) + _BOUNDS_WALLS)
         return owner[order], surface[order]
+
+
+def _discs_within(origins, origin, centres, radius, reach_sq):
+    """The (origin, disc) pairs whose centres (K, 2) lie within reach_sq of origins[origin], as
+    (origin, then (K, 1) each: dx, dy from the origin to the centre, dx² + dy² - radius²)."""
+    offset = centres - origins[origin]
+    centre_sq = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1]
+    within = centre_sq <= reach_sq
+    if not within.all():
+        keep = np.flatnonzero(within)
+        origin, offset, centre_sq = origin[keep], offset[keep], centre_sq[keep]
+        radius = radius[keep] if isinstance(radius, np.ndarray) else radius
+    return origin, offset[:, :1], offset[:, 1:], (centre_sq - radius * radius)[:, None]
 
 
 def _other_bodies(points, bodies, reach: float, self_index, pairs):

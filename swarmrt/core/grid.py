@@ -32,6 +32,8 @@ def ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def grown(reach, span: float):
     """reach (a number or an array) with the slack every candidate search adds, so rounding
     never loses a candidate."""
+    if isinstance(reach, int | float):  # the common case, spared numpy's dispatch
+        return reach + SLACK * (1.0 + span + (reach if math.isfinite(reach) else 0.0))
     finite = np.where(np.isfinite(reach), reach, 0.0) if np.ndim(reach) else (reach if math.isfinite(reach) else 0.0)
     return reach + SLACK * (1.0 + span + finite)
 
@@ -53,6 +55,9 @@ class CellLists:
     def __init__(self, boxes, cell: float):
         """Boxes (M, 4) xmin, ymin, xmax, ymax; aim for a cell about the query reach."""
         self.boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        # xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the query's
+        # xmax, ymax, -xmin, -ymin (negation is exact, so the floats compare as `_meets` does).
+        self._corners = np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1)
         self.count = len(self.boxes)
         self._cell = float(cell)
         self._built = False
@@ -141,8 +146,13 @@ class CellLists:
     def meets(self, points, reach) -> np.ndarray:
         """(N, M) whether item m's box comes within reach of point n along both axes: the test
         `near` applies pair by pair, as one matrix (for a caller that works on all pairs)."""
-        lo, hi = self._query_boxes(np.asarray(points, dtype=float).reshape(-1, 2), reach)
-        return _meets(self.boxes[None], lo[:, None], hi[:, None])
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        grown_reach = grown(reach, self.span)
+        if isinstance(grown_reach, np.ndarray):  # one reach per point
+            grown_reach = grown_reach.reshape(-1, 1)
+        # Each query box as xmax, ymax, -xmin, -ymin: -(p - reach) is reach - p to the bit.
+        query = np.concatenate([points + grown_reach, grown_reach - points], axis=1)
+        return np.all(self._corners <= query[:, None], axis=2)
 
     def _query_boxes(self, points: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
         """Each point's query box [lo, hi], grown by the slack (reach: one for all, or one each)."""

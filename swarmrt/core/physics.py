@@ -41,10 +41,17 @@ class BodyState:
 
 
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    """Scale rows of v down to at most `limit` in length, keeping their direction."""
-    norm = np.hypot(v[:, 0], v[:, 1])
-    scale = np.where(norm > limit, limit / np.maximum(norm, 1e-300), 1.0)
-    return v * scale[:, None]
+    """Scale rows of v down to at most `limit` in length, keeping their direction (v itself
+    when no row is longer)."""
+    return _clipped(v, limit, np.hypot(v[:, 0], v[:, 1]))
+
+
+def _clipped(v: np.ndarray, limit: float, norm: np.ndarray) -> np.ndarray:
+    """clip_norm of rows v whose lengths are `norm`; v itself when none is over."""
+    over = norm > limit
+    if not over.any():  # every scale would be 1.0, and v * 1.0 is v
+        return v
+    return v * np.where(over, limit / np.maximum(norm, 1e-300), 1.0)[:, None]
 
 
 def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving: np.ndarray) -> BodyState:
@@ -54,16 +61,20 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
     m: slice | np.ndarray = slice(None) if moving.all() else moving  # a view, not copies, when all move
     if limits.model == "double_integrator":
         accel = clip_norm(control[m], limits.max_accel)
-        free_vel = vel[m] + accel * dt
-        new_vel = clip_norm(free_vel, limits.max_speed)
-        # Where max_speed binds, the acceleration actually applied is the one that reaches
-        # new_vel; integrating the commanded one would move the body faster than max_speed.
-        limited = (new_vel != free_vel).any(axis=1)
-        accel = np.where(limited[:, None], (new_vel - vel[m]) / dt, accel)
-        pos[m] = pos[m] + vel[m] * dt + 0.5 * accel * dt * dt
+        old_vel = vel[m]
+        free_vel = old_vel + accel * dt
+        speed_now = np.hypot(free_vel[:, 0], free_vel[:, 1])
+        new_vel = _clipped(free_vel, limits.max_speed, speed_now)
+        if new_vel is not free_vel:
+            # Where max_speed binds, the acceleration actually applied is the one that reaches
+            # new_vel; integrating the commanded one would move the body faster than max_speed.
+            limited = (new_vel != free_vel).any(axis=1)
+            accel = np.where(limited[:, None], (new_vel - old_vel) / dt, accel)
+            speed_now = np.hypot(new_vel[:, 0], new_vel[:, 1])
+        pos[m] = pos[m] + old_vel * dt + 0.5 * accel * dt * dt
         vel[m] = new_vel
-        fast = np.hypot(new_vel[:, 0], new_vel[:, 1]) > 1e-9
-        idx = np.flatnonzero(moving)[fast]
+        fast = speed_now > 1e-9
+        idx = np.flatnonzero(moving)[fast] if isinstance(m, np.ndarray) else np.flatnonzero(fast)
         theta[idx] = np.arctan2(vel[idx, 1], vel[idx, 0])
     elif limits.model == "differential_drive":
         _drive(pos, vel, theta, control, limits, m)

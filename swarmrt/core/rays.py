@@ -1,6 +1,6 @@
-"""Ray intersection arithmetic, one (ray, disc or segment) pair per element: what the sparse
-ray cast (flat pairs a grid proposes) and the dense one (every pair of a small swarm at once)
-share, so both give the same floats.
+"""Ray intersection arithmetic, broadcasting over any layout of (ray, disc or segment) pairs:
+what the sparse ray cast (flat pairs a grid proposes) and the dense one (every candidate
+against every ray of a small swarm) share, so both give the same floats.
 """
 
 from __future__ import annotations
@@ -10,60 +10,52 @@ import numpy as np
 from swarmrt.core.grid import grown
 
 
-def ray_circle_entry(mx, my, ux, uy, clearance):
-    """Distance along unit rays to where they enter circles, from origins offset (mx, my) from
-    the centres, clearance = mx² + my² - radius²; inf if missed or the origin is inside (or the
-    clearance is nan)."""
-    along = mx * ux + my * uy
-    discriminant = along * along - clearance
-    entry = -along - np.sqrt(np.maximum(discriminant, 0.0))
-    return np.where((discriminant >= 0.0) & (entry >= 0.0), entry, np.inf)
+def ray_circle_entry(dx, dy, ux, uy, clearance):
+    """Distance along unit rays to where they enter circles whose centres are offset (dx, dy)
+    from the origins, clearance = dx² + dy² - radius²; inf if missed or the origin is inside
+    (or the clearance is nan).
+
+    `toward` is minus the origin's offset along the ray, exactly (negation is exact), so the
+    entry toward - sqrt(toward² - clearance) is the textbook -along - sqrt(along² - clearance)
+    to the bit; a negative discriminant's sqrt is nan, which fails the test as a miss should.
+    """
+    toward = dx * ux + dy * uy
+    with np.errstate(invalid="ignore"):
+        entry = toward - np.sqrt(toward * toward - clearance)
+    return np.where(entry >= 0.0, entry, np.inf)
 
 
-def disc_in_reach(centre_sq, radius, max_range: float):
-    """Whether a disc whose centre is sqrt(centre_sq) from a ray's origin can be hit within
-    max_range: not if that centre is farther than max_range + radius (with the grid's slack).
-    One test per disc spares the work per ray."""
+def disc_reach_sq(radius, max_range: float):
+    """Squared centre distance beyond which a disc can not be hit within max_range (with the
+    grid's slack): one test per disc spares the work per ray."""
     reach = grown(max_range + radius, 0.0)
-    return centre_sq <= reach * reach
+    return reach * reach
 
 
-def hidden(candidate, values, rays: int) -> np.ndarray:
-    """(K, N * rays): values per origin (N, 1) or per pair (N, K), laid out by candidate (rows)
-    and ray (columns), nan where the pair is no candidate: nan fails every hit test."""
-    return np.where(candidate, values, np.nan).T.repeat(rays, axis=1)
-
-
-def disc_hits(ox, oy, ray_ox, ray_oy, ux, uy, cx, cy, radius, candidate, own, max_range: float):
-    """(N * R,) nearest entry into the discs (K,) in reach that `candidate` (N, K) allows (all if
-    None) but origin n's own disc own[n], of the rays (flat, R per origin (N, 1), each from
-    (ray_ox, ray_oy)), every pair at once; inf if none."""
+def disc_hits(ox, oy, ux, uy, cx, cy, reach_sq, radius_sq, candidate):
+    """(N, R) nearest entry of the rays (1, N, R) from origins (N,) into the discs (K, 1) within
+    reach_sq (K, 1) of an origin that `candidate` (K, N) allows (all if None); None if no
+    origin has one."""
     dx = cx - ox
     dy = cy - oy
-    centre_sq = dx * dx + dy * dy  # as mx² + my²: dx = -mx exactly
-    near = disc_in_reach(centre_sq, radius, max_range)
+    centre_sq = dx * dx + dy * dy
+    near = centre_sq <= reach_sq
     if candidate is not None:
         near &= candidate
-    if own is not None:
-        near[np.arange(len(near)), own] = False
-    used = near.any(axis=0).nonzero()[0]
-    if not len(used):
-        return np.inf
-    radius = radius[used] if np.ndim(radius) else radius
-    clearance = hidden(near[:, used], centre_sq[:, used] - radius * radius, len(ray_ox) // len(ox))
-    return ray_circle_entry(ray_ox - cx[used, None], ray_oy - cy[used, None], ux, uy, clearance).min(axis=0)
+    if not near.any():
+        return None
+    clearance = np.where(near, centre_sq - radius_sq, np.nan)  # nan fails every hit test
+    return ray_circle_entry(dx[..., None], dy[..., None], ux, uy, clearance[..., None]).min(axis=0)
 
 
-def ray_segment_entry(ox, oy, ux, uy, ax, ay, bx, by):
-    """Distance along unit rays from origins to segments a→b, elementwise; inf if missed."""
-    ex = bx - ax
-    ey = by - ay
-    wx = ax - ox
-    wy = ay - oy
+def ray_segment_entry(wx, wy, ux, uy, ex, ey):
+    """Distance along unit rays to segments a→a + (ex, ey), from origins at a - (wx, wy),
+    elementwise; inf if missed (or wx is nan)."""
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         # Rays parallel to a segment divide by zero (or nearly: overflow); inf/nan fail the tests below.
         cross = ux * ey - uy * ex
         along_ray = (wx * ey - wy * ex) / cross
         along_segment = (wx * uy - wy * ux) / cross
-        hit = (along_ray >= 0.0) & (along_segment >= 0.0) & (along_segment <= 1.0)
+        # Both along the ray and the segment (nan in either fails), and not past its end.
+        hit = (np.minimum(along_ray, along_segment) >= 0.0) & (along_segment <= 1.0)
     return np.where(hit, along_ray, np.inf)
