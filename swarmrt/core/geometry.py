@@ -186,6 +186,7 @@ class Obstacles:
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
     _solid_discs: np.ndarray = field(init=False, repr=False)  # (S, 3) those circles
     _circle_reaches: dict = field(init=False, repr=False)  # max_range -> (S,) rays.disc_reach_sq of them
+    _lane_cache: dict = field(init=False, repr=False)  # rays per origin -> arange of them
     _segment_rays: np.ndarray = field(init=False, repr=False)  # (S, 4) each segment's ax, ay, bx - ax, by - ay
     _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
     _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
@@ -237,6 +238,7 @@ class Obstacles:
             "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
             "_solid_discs": self.circles[self.circles[:, 2] > 0.0],
             "_circle_reaches": {},
+            "_lane_cache": {},
             "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
             "_free_tables": {},
@@ -535,38 +537,56 @@ class Obstacles:
             origin, dx, dy, clearance = discs
             owners.append(origin)
             entries.append(rays.ray_circle_entry(dx, dy, ux.take(origin, 0), uy.take(origin, 0), clearance))
-        nearest = np.full(ux.shape, np.inf)
-        if len(owners) == 1:
-            np.minimum.at(nearest, owners[0], entries[0])
-        elif owners:
-            np.minimum.at(nearest, np.concatenate(owners), np.concatenate(entries))
-        return nearest + 0.0  # a -0.0 minimum turns 0.0, as the sparse path's
+        nearest = np.full(ux.size, np.inf)
+        if owners:
+            owner, entry = (np.concatenate(a) if len(a) > 1 else a[0] for a in (owners, entries))
+            rays_per_origin = ux.shape[1]  # each entry's ray, in the flat (N * R) layout
+            np.minimum.at(
+                nearest, (owner[:, None] * rays_per_origin + self._lanes(rays_per_origin)).ravel(), entry.ravel()
+            )
+        return nearest.reshape(ux.shape) + 0.0  # a -0.0 minimum turns 0.0, as the sparse path's
 
     def _disc_pairs(self, origins, meets, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """For a dense cast, the (origin, disc) pairs within reach: the solid circles whose boxes
         `meets` (N, C + P) lets through, then the other bodies (those of body_pairs if given, as
         the sparse path takes them); as (origin (K,), then (K, 1) each: dx, dy from the origin to
         the centre and the clearance dx² + dy² - radius²), or None if there are none."""
-        groups = []
         origin, circle = meets[:, self._solid].nonzero()
-        if len(origin):
-            circles = self._solid_discs[circle]
-            reach_sq = self._circle_reach_sq(max_range)[circle]
-            groups.append(_discs_within(origins, origin, circles[:, :2], circles[:, 2], reach_sq))
+        circles = self._solid_discs[circle]
+        centres, radius, reach_sq = circles[:, :2], circles[:, 2], self._circle_reach_sq(max_range)[circle]
         if bodies is not None and len(bodies):
             if body_pairs is not None:
-                origin, body = body_pairs
+                near, body = body_pairs
             else:
                 others = np.ones((len(origins), len(bodies)), dtype=bool)
                 if self_index is not None:
                     others[np.arange(len(origins)), self_index] = False
-                origin, body = others.nonzero()
-            reach_sq = rays.disc_reach_sq(body_radius, max_range)
-            groups.append(_discs_within(origins, origin, bodies[body], body_radius, reach_sq))
-        groups = [group for group in groups if len(group[0])]
-        if len(groups) > 1:
-            return tuple(np.concatenate(parts) for parts in zip(*groups))
-        return groups[0] if groups else None
+                near, body = others.nonzero()
+            body_reach_sq = rays.disc_reach_sq(body_radius, max_range)
+            if not len(origin):  # no circle near: bodies alone, of one radius
+                origin, centres, radius, reach_sq = near, bodies[body], body_radius, body_reach_sq
+            else:
+                origin, centres = np.concatenate([origin, near]), np.concatenate([centres, bodies[body]])
+                radius = np.concatenate([radius, np.full(len(body), body_radius)])
+                reach_sq = np.concatenate([reach_sq, np.full(len(body), body_reach_sq)])
+        if not len(origin):
+            return None
+        offset = centres - origins[origin]
+        square = offset * offset
+        centre_sq = square[:, 0] + square[:, 1]
+        within = centre_sq <= reach_sq
+        if not within.all():
+            keep = np.flatnonzero(within)
+            origin, offset, centre_sq = origin[keep], offset[keep], centre_sq[keep]
+            radius = radius[keep] if isinstance(radius, np.ndarray) else radius
+        return origin, offset[:, :1], offset[:, 1:], (centre_sq - radius * radius)[:, None]
+
+    def _lanes(self, rays: int) -> np.ndarray:
+        """0 .. rays - 1, made once: each origin's rays in a cast's flat layout."""
+        lanes = self._lane_cache.get(rays)
+        if lanes is None:
+            lanes = self._lane_cache[rays] = np.arange(rays)
+        return lanes
 
     def _circle_reach_sq(self, max_range: float) -> np.ndarray:
         """rays.disc_reach_sq of every solid circle for rays of max_range, made once per max_range."""
@@ -619,19 +639,6 @@ class Obstacles:
         surface = np.concatenate([circle_surface[near_circle], polygon_surface[near_polygon], wall_surface[wq, wall]])
         order = canonical(owner, number, len(self._boxes) + _BOUNDS_WALLS)
         return owner[order], surface[order]
-
-
-def _discs_within(origins, origin, centres, radius, reach_sq):
-    """The (origin, disc) pairs whose centres (K, 2) lie within reach_sq of origins[origin], as
-    (origin, then (K, 1) each: dx, dy from the origin to the centre, dx² + dy² - radius²)."""
-    offset = centres - origins[origin]
-    centre_sq = offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1]
-    within = centre_sq <= reach_sq
-    if not within.all():
-        keep = np.flatnonzero(within)
-        origin, offset, centre_sq = origin[keep], offset[keep], centre_sq[keep]
-        radius = radius[keep] if isinstance(radius, np.ndarray) else radius
-    return origin, offset[:, :1], offset[:, 1:], (centre_sq - radius * radius)[:, None]
 
 
 def _other_bodies(points, bodies, reach: float, self_index, pairs):

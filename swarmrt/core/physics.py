@@ -57,26 +57,11 @@ def _clipped(v: np.ndarray, limit: float, norm: np.ndarray) -> np.ndarray:
 def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving: np.ndarray) -> BodyState:
     """Advance every moving body one dt under its command (zero-order hold)."""
     dt = limits.dt
-    pos, vel, theta, speed = state.pos.copy(), state.vel.copy(), state.theta.copy(), state.speed.copy()
     m: slice | np.ndarray = slice(None) if moving.all() else moving  # a view, not copies, when all move
     if limits.model == "double_integrator":
-        accel = clip_norm(control[m], limits.max_accel)
-        old_vel = vel[m]
-        free_vel = old_vel + accel * dt
-        speed_now = np.hypot(free_vel[:, 0], free_vel[:, 1])
-        new_vel = _clipped(free_vel, limits.max_speed, speed_now)
-        if new_vel is not free_vel:
-            # Where max_speed binds, the acceleration actually applied is the one that reaches
-            # new_vel; integrating the commanded one would move the body faster than max_speed.
-            limited = (new_vel != free_vel).any(axis=1)
-            accel = np.where(limited[:, None], (new_vel - old_vel) / dt, accel)
-            speed_now = np.hypot(new_vel[:, 0], new_vel[:, 1])
-        pos[m] = pos[m] + old_vel * dt + 0.5 * accel * dt * dt
-        vel[m] = new_vel
-        fast = speed_now > 1e-9
-        idx = np.flatnonzero(moving)[fast] if isinstance(m, np.ndarray) else np.flatnonzero(fast)
-        theta[idx] = np.arctan2(vel[idx, 1], vel[idx, 0])
-    elif limits.model == "differential_drive":
+        return _double_integrator(state, control[m], limits, moving, m)
+    pos, vel, theta, speed = state.pos.copy(), state.vel.copy(), state.theta.copy(), state.speed.copy()
+    if limits.model == "differential_drive":
         _drive(pos, vel, theta, control, limits, m)
     else:
         # The seed's car: x' = V cos(th) cos(phi), y' = V sin(th) cos(phi), th' = V/L sin(phi).
@@ -93,6 +78,34 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
         vel[m, 0] = v * np.cos(th) * np.cos(phi)
         vel[m, 1] = v * np.sin(th) * np.cos(phi)
     return BodyState(pos, vel, theta, speed)
+
+
+def _double_integrator(state: BodyState, control, limits: BodyLimits, moving, m: slice | np.ndarray) -> BodyState:
+    """integrate for point masses: the moving bodies (m) under their commands `control`; when
+    all move, their new positions and velocities are the arrays computed, not copies."""
+    dt = limits.dt
+    accel = clip_norm(control, limits.max_accel)
+    old_vel = state.vel[m]
+    free_vel = old_vel + accel * dt
+    speed = np.hypot(free_vel[:, 0], free_vel[:, 1])
+    new_vel = _clipped(free_vel, limits.max_speed, speed)
+    if new_vel is not free_vel:
+        # Where max_speed binds, the acceleration actually applied is the one that reaches
+        # new_vel; integrating the commanded one would move the body faster than max_speed.
+        limited = (new_vel != free_vel).any(axis=1)
+        accel = np.where(limited[:, None], (new_vel - old_vel) / dt, accel)
+        speed = np.hypot(new_vel[:, 0], new_vel[:, 1])
+    moved = state.pos[m] + old_vel * dt + 0.5 * accel * dt * dt
+    fast = speed > 1e-9
+    if isinstance(m, np.ndarray):  # some move: the others keep their state
+        pos, vel = state.pos.copy(), state.vel.copy()
+        pos[m], vel[m] = moved, new_vel
+        idx = np.flatnonzero(moving)[fast]
+    else:
+        pos, vel, idx = moved, new_vel, np.flatnonzero(fast)
+    theta = state.theta.copy()
+    theta[idx] = np.arctan2(vel[idx, 1], vel[idx, 0])
+    return BodyState(pos, vel, theta, state.speed.copy())
 
 
 def wheel_limited(control: np.ndarray, max_speed: float, axle: float) -> tuple[np.ndarray, np.ndarray]:
@@ -145,7 +158,7 @@ class Neighbours:
             dy = pos[:, 1, None] - pos[:, 1]
             d2 = dx * dx + dy * dy
             within = d2 <= reach * reach
-            np.fill_diagonal(within, False)
+            within.ravel()[:: len(pos) + 1] = False  # the diagonal: a body is no neighbour of itself
             i, j = within.nonzero()  # row by row: ascending (i, j)
             return Neighbours(reach, i, j, d2[i, j])
         i, j = CellLists.of_points(pos, reach).near(pos, reach)
@@ -161,11 +174,12 @@ class Neighbours:
         if not distance <= self.reach:
             raise ValueError(f"neighbours within {self.reach} cannot answer for {distance}")
         d2 = self.d2
-        within = d2 <= distance * distance if inclusive else d2 < distance * distance
-        if lower:
-            within &= self.i < self.j
-        keep = within.nonzero()[0]
-        return self.i[keep], self.j[keep]
+        keep = np.flatnonzero(d2 <= distance * distance if inclusive else d2 < distance * distance)
+        i, j = self.i[keep], self.j[keep]
+        if lower and len(keep):
+            below = np.flatnonzero(i < j)
+            i, j = i[below], j[below]
+        return i, j
 
 
 def pairs_within(pos: np.ndarray, distance: float, inclusive: bool = False) -> tuple[np.ndarray, np.ndarray]:
