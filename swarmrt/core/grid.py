@@ -19,6 +19,7 @@ SLACK = 1e-6  # queries grow by this fraction of the grid's span: rounding never
 SMALL = 1 << 16  # up to this many query-item pairs, test them all at once: cheaper than cells
 FILED_PER_ITEM = 64  # a grid files at most this many cells per item on average (big boxes coarsen it)
 DENSE_PER_ITEM = 16  # up to this many cells per item, a table of every cell finds a query's cells
+FEW_PAIRS = 128  # up to this many query-item pairs, `meets` tests all four sides in one comparison
 
 
 def ragged(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,9 +56,9 @@ class CellLists:
     def __init__(self, boxes, cell: float):
         """Boxes (M, 4) xmin, ymin, xmax, ymax; aim for a cell about the query reach."""
         self.boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
-        # xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the query's
-        # xmax, ymax, -xmin, -ymin (negation is exact, so the floats compare as `_meets` does).
-        self._corners = np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1)
+        # (4, 1, M) xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the
+        # query's xmax, ymax, -xmin, -ymin (negation is exact: the floats compare as `_meets`'s).
+        self._corners = np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1).T[:, None, :].copy()
         self.count = len(self.boxes)
         self._cell = float(cell)
         self._built = False
@@ -147,12 +148,16 @@ class CellLists:
         """(N, M) whether item m's box comes within reach of point n along both axes: the test
         `near` applies pair by pair, as one matrix (for a caller that works on all pairs)."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if len(points) * self.count > FEW_PAIRS:  # four passes over the pairs cost less than the calls
+            lo, hi = self._query_boxes(points, reach)
+            return _meets(self.boxes[None], lo[:, None], hi[:, None])
         grown_reach = grown(reach, self.span)
         if isinstance(grown_reach, np.ndarray):  # one reach per point
             grown_reach = grown_reach.reshape(-1, 1)
         # Each query box as xmax, ymax, -xmin, -ymin: -(p - reach) is reach - p to the bit.
         query = np.concatenate([points + grown_reach, grown_reach - points], axis=1)
-        return np.all(self._corners <= query[:, None], axis=2)
+        meets: np.ndarray = np.logical_and.reduce(self._corners <= query.T[:, :, None], axis=0)
+        return meets
 
     def _query_boxes(self, points: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
         """Each point's query box [lo, hi], grown by the slack (reach: one for all, or one each)."""
