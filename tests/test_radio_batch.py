@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import tracemalloc
 
 import numpy as np
 from conftest import CORRIDOR
@@ -22,6 +23,7 @@ from swarmrt.core.radio_batch import (
     CAUSE_NAMES,
     NO_MEMO,
     Pairs,
+    Radios,
     judge_pairs,
     link_hashes,
     link_uniforms,
@@ -223,3 +225,15 @@ def test_a_long_queue_with_silent_receivers_delivers_what_the_scalar_radios_deli
                 medium.carry(Nbr(i, tick + 1, tick, 0.0, 0.0, 0.0, 0.0, 0.0, "follower"), i, tick)
     assert fast.counters() == slow.counters()
     assert fast.counters()["nbr_delivered"] > 0 and fast.counters()["nbr_in_flight"] > 0
+
+
+def test_a_big_swarms_radios_keep_nothing_per_pair():
+    """The tables by agent pair are for small swarms only: at 3,000 agents, one int64 per pair
+    would be 72 MB (10,000 agents' 800 MB once went unnoticed)."""
+    tracemalloc.start()
+    try:
+        Radios(CommsSection(loss=0.3), 3000, 1, 0.05, 1)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 5_000_000, f"{peak / 1e6:.1f} MB"

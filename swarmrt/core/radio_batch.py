@@ -340,7 +340,8 @@ class Radios:
         self.keys = sender_keys(seed, np.arange(n))
         self.table = link_keys(np.tile(self.keys, n), np.repeat(np.arange(n), n)) if n * n <= LINK_TABLE else None
         self.draws = np.empty((n * n, DRAW_BLOCK)) if n * n * DRAW_BLOCK <= DRAW_TABLE else None
-        self.drawn = np.full(n * n, NO_MEMO, dtype=np.int64)  # the block of sequence numbers in each link's draws
+        # The block of sequence numbers each link's draws are of (only with the draws: n^2 of them).
+        self.drawn = np.full(n * n, NO_MEMO, dtype=np.int64) if self.draws is not None else None
         self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
         self.steps: dict[int, _Stepped] = {}
@@ -381,7 +382,7 @@ class Radios:
         """The loss uniforms of the messages `seqs` on the links `codes`, from the run's
         draws (None if it keeps none); a link's drawn for a block of sequence numbers the
         first time one of them comes by."""
-        if self.draws is None:
+        if self.draws is None or self.drawn is None:
             return None
         assert self.table is not None
         block, at = np.divmod(seqs, DRAW_BLOCK)
