@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import scalar_reference as ref
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 from test_broad_phase import EXAMPLES, broad_phase, coordinate, reaches, worlds
 
@@ -104,6 +104,7 @@ def test_no_point_of_a_free_cell_has_a_surface_within_reach(world, max_range, se
     included, has nothing within max_range, so answering for it without the search is exact."""
     obstacles, _, _ = world
     edges_x, edges_y, free = obstacles._free_cells(max_range)
+    assume(free.any())  # a world with no free cell tests nothing
     i, j = free.nonzero()
     rng = np.random.default_rng(seed)
     for k in rng.permutation(len(i))[:20]:
@@ -113,13 +114,18 @@ def test_no_point_of_a_free_cell_has_a_surface_within_reach(world, max_range, se
             assert ref.surface_distance(obstacles, x, y, max_range)[0] == math.inf
 
 
-def test_a_swarm_in_free_cells_is_answered_without_the_search():
+def test_a_swarm_in_free_cells_is_answered_without_the_search(monkeypatch):
     obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
     pos = np.array([[5.0, 5.0], [9.0, 5.0]])
     assert obstacles._in_free_cells(pos, 0.2)
     assert not obstacles._in_free_cells(np.vstack([pos, [[15.0, 13.9]]]), 0.2)  # by the circle
     assert not obstacles._in_free_cells(np.vstack([pos, [[19.9, 5.0]]]), 0.2)  # by a wall
     assert not obstacles._in_free_cells(np.vstack([pos, [[25.0, 5.0]]]), 0.2)  # out of the bounds
+
+    def searched(*args):
+        raise AssertionError("the broad phase was asked")
+
+    monkeypatch.setattr(geometry.Obstacles, "_grid", searched)
     distance, closest = obstacles.surface_distance(pos, 0.2)
     assert np.isinf(distance).all() and np.isnan(closest).all()
 

@@ -67,6 +67,12 @@ def largest_closed(near: np.ndarray) -> int:
         reach = wider
 
 
+def running_sums(start: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(T + 1, ...): `start`, then the rows of `rows` added to it one after the other, the
+    floats of adding them tick after tick."""
+    return np.add.accumulate(np.concatenate((start[None], rows)), axis=0)
+
+
 class _RunningMinimum:
     """A running minimum over the agents' distances, evaluating only the agents that could
     lower it, and those in batches: one numpy call over many ticks' due agents costs little
@@ -95,7 +101,7 @@ class _RunningMinimum:
         tick, no growth), added tick after tick as one tick at a time would."""
         if growth is None:
             return self.slack[None]
-        slack = np.add.accumulate(np.concatenate((self.slack[None], growth)), axis=0)[1:]
+        slack = running_sums(self.slack, growth)[1:]
         self.slack = slack[-1].copy()
         return slack
 
@@ -393,7 +399,7 @@ class RunAnalysis:
     @staticmethod
     def _walked(total: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """`total` with the rows of `steps` added one after the other."""
-        return np.add.accumulate(np.concatenate((total[None], steps)), axis=0)[-1] if len(steps) else total
+        return running_sums(total, steps)[-1]
 
     def add_event(self, event: Event) -> None:
         self.event_counts[event.kind] = self.event_counts.get(event.kind, 0) + 1

@@ -10,6 +10,7 @@ candidates, O(N·k); nothing is N×N unless the answer is (or N×M is below SMAL
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -56,9 +57,6 @@ class CellLists:
     def __init__(self, boxes, cell: float):
         """Boxes (M, 4) xmin, ymin, xmax, ymax; aim for a cell about the query reach."""
         self.boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
-        # (4, 1, M) xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the
-        # query's xmax, ymax, -xmin, -ymin (negation is exact: the floats compare as `_meets`'s).
-        self._corners = np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1).T[:, None, :].copy()
         self.count = len(self.boxes)
         self._cell = float(cell)
         self._built = False
@@ -67,6 +65,13 @@ class CellLists:
         self.origin = self.boxes[:, :2].min(axis=0) if self.count else np.zeros(2)
         self.extent = self.boxes[:, 2:].max(axis=0) - self.origin if self.count else np.zeros(2)
         self.span = float(self.extent.max())  # for the query slack
+
+    @functools.cached_property
+    def _corners(self) -> np.ndarray:
+        """(4, 1, M) xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the
+        query's xmax, ymax, -xmin, -ymin (negation is exact: the floats compare as `_meets`'s).
+        Made on first use: only few pairs are tested so, and grids of points are made every tick."""
+        return np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1).T[:, None, :].copy()
 
     @staticmethod
     def of_points(points, cell: float) -> CellLists:

@@ -59,7 +59,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
     dt = limits.dt
     m: slice | np.ndarray = slice(None) if moving.all() else moving  # a view, not copies, when all move
     if limits.model == "double_integrator":
-        return _double_integrator(state, control[m], limits, moving, m)
+        return _double_integrator(state, control[m], limits, m)
     pos, vel, theta, speed = state.pos.copy(), state.vel.copy(), state.theta.copy(), state.speed.copy()
     if limits.model == "differential_drive":
         _drive(pos, vel, theta, control, limits, m)
@@ -80,7 +80,7 @@ def integrate(state: BodyState, control: np.ndarray, limits: BodyLimits, moving:
     return BodyState(pos, vel, theta, speed)
 
 
-def _double_integrator(state: BodyState, control, limits: BodyLimits, moving, m: slice | np.ndarray) -> BodyState:
+def _double_integrator(state: BodyState, control, limits: BodyLimits, m: slice | np.ndarray) -> BodyState:
     """integrate for point masses: the moving bodies (m) under their commands `control`; when
     all move, their new positions and velocities are the arrays computed, not copies."""
     dt = limits.dt
@@ -100,7 +100,7 @@ def _double_integrator(state: BodyState, control, limits: BodyLimits, moving, m:
     if isinstance(m, np.ndarray):  # some move: the others keep their state
         pos, vel = state.pos.copy(), state.vel.copy()
         pos[m], vel[m] = moved, new_vel
-        idx = np.flatnonzero(moving)[fast]
+        idx = np.flatnonzero(m)[fast]
     else:
         pos, vel, idx = moved, new_vel, np.flatnonzero(fast)
     theta = state.theta.copy()

@@ -339,9 +339,12 @@ class Radios:
         self.counters = RadioCounters()
         self.keys = sender_keys(seed, np.arange(n))
         self.table = link_keys(np.tile(self.keys, n), np.repeat(np.arange(n), n)) if n * n <= LINK_TABLE else None
-        self.draws = np.empty((n * n, DRAW_BLOCK)) if n * n * DRAW_BLOCK <= DRAW_TABLE else None
-        # The block of sequence numbers each link's draws are of (only with the draws: n^2 of them).
-        self.drawn = np.full(n * n, NO_MEMO, dtype=np.int64) if self.draws is not None else None
+        # A small swarm's loss uniforms by link, and the block of sequence numbers each link's are of.
+        self.draws = (
+            (np.empty((n * n, DRAW_BLOCK)), np.full(n * n, NO_MEMO, dtype=np.int64))
+            if n * n * DRAW_BLOCK <= DRAW_TABLE
+            else None
+        )
         self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
         self.steps: dict[int, _Stepped] = {}
@@ -382,18 +385,19 @@ class Radios:
         """The loss uniforms of the messages `seqs` on the links `codes`, from the run's
         draws (None if it keeps none); a link's drawn for a block of sequence numbers the
         first time one of them comes by."""
-        if self.draws is None or self.drawn is None:
+        if self.draws is None:
             return None
-        assert self.table is not None
+        draws, drawn = self.draws
+        assert self.table is not None  # DRAW_TABLE / DRAW_BLOCK links are within LINK_TABLE
         block, at = np.divmod(seqs, DRAW_BLOCK)
-        stale = self.drawn[codes] != block
+        stale = drawn[codes] != block
         if np.count_nonzero(stale):
             stale = stale.nonzero()[0]
             rows, blocks = codes[stale], block[stale]
             q = blocks[:, None] * DRAW_BLOCK + np.arange(DRAW_BLOCK)
-            self.draws[rows] = uniforms(seq_hashes(self.table[rows][:, None], q, _LOSS))
-            self.drawn[rows] = blocks
-        return self.draws[codes, at]
+            draws[rows] = uniforms(seq_hashes(self.table[rows][:, None], q, _LOSS))
+            drawn[rows] = blocks
+        return draws[codes, at]
 
     def step(
         self, tick: int, ids: list[int], xs: list[float], ys: list[float], links: RadioLinks, offers: list[Offer]

@@ -32,22 +32,6 @@ def disc_reach_sq(radius, max_range: float):
     return reach * reach
 
 
-def disc_hits(ox, oy, ux, uy, cx, cy, reach_sq, radius_sq, candidate):
-    """(N, R) nearest entry of the rays (1, N, R) from origins (N,) into the discs (K, 1) within
-    reach_sq (K, 1) of an origin that `candidate` (K, N) allows (all if None); None if no
-    origin has one."""
-    dx = cx - ox
-    dy = cy - oy
-    centre_sq = dx * dx + dy * dy
-    near = centre_sq <= reach_sq
-    if candidate is not None:
-        near &= candidate
-    if not near.any():
-        return None
-    clearance = np.where(near, centre_sq - radius_sq, np.nan)  # nan fails every hit test
-    return ray_circle_entry(dx[..., None], dy[..., None], ux, uy, clearance[..., None]).min(axis=0)
-
-
 def ray_segment_entry(wx, wy, ux, uy, ex, ey):
     """Distance along unit rays to segments a→a + (ex, ey), from origins at a - (wx, wy),
     elementwise; inf if missed (or wx is nan)."""
