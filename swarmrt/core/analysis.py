@@ -375,12 +375,12 @@ class RunAnalysis:
         before = np.concatenate((pos[:1] if self.prev_pos is None else self.prev_pos[None], pos[:-1]))
         move = pos - before
         step = np.hypot(move[..., 0], move[..., 1])  # (T, N); the first truth's all 0 (not added)
-        waiting = np.isnan(self._time_to_goal)
-        waits = np.repeat(waiting[None], len(truths), axis=0)  # (T, N): not arrived before each tick
+        waiting = np.isnan(self._time_to_goal)  # not arrived before these truths
         near = np.hypot(pos[..., 0] - self.goals[:, 0], pos[..., 1] - self.goals[:, 1]) <= self.info.goal_radius
-        for k in np.flatnonzero((near & waiting).any(axis=1)).tolist():  # the ticks someone may arrive at
-            self._time_to_goal[waits[k] & near[k]] = truths[k].t
-            waits[k + 1 :] = np.isnan(self._time_to_goal)
+        arrives = (near & waiting).any(axis=0)
+        at = np.where(arrives, (near & waiting).argmax(axis=0), len(truths))  # the tick each arrives at
+        self._time_to_goal[arrives] = np.array([t.t for t in truths])[at[arrives]]
+        waits = waiting & (np.arange(len(truths))[:, None] <= at)  # (T, N): not arrived before each tick
         self.path = self._walked(self.path, step[first:])
         self.path_to_goal = self._walked(self.path_to_goal, np.where(waits, step, 0.0)[first:])
         for k, truth in enumerate(truths):

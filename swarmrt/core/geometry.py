@@ -21,7 +21,20 @@ from swarmrt.core.grid import CellLists, canonical, grown, ragged
 
 _BOUNDS_WALLS = 4  # left, bottom, right, top: each wall is a separate obstacle
 _GRID_CELLS = 256  # an obstacle grid's cells are at least 1/256 of the bounds' longer side
-_GRIDS_KEPT = 16  # obstacle grids kept, one per query reach
+_GRIDS_KEPT = 16  # obstacle grids (and other tables by query reach) kept, one per reach
+
+
+def kept(table: dict, key, make):
+    """`table[key]`, made by `make()` the first time; a table of _GRIDS_KEPT entries is
+    emptied first (a run asks for few reaches: this only bounds a caller that varies them)."""
+    value = table.get(key)
+    if value is None:
+        if len(table) >= _GRIDS_KEPT:
+            table.clear()
+        value = table[key] = make()
+    return value
+
+
 _INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # each bounds wall's (left, bottom, right, top) inward direction
 _DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
 _DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
@@ -229,14 +242,15 @@ class Obstacles:
             ]
         )
         centres, radius = self.circles[:, :2], self.circles[:, 2:]
+        solid = np.flatnonzero(self.circles[:, 2] > 0.0)
         boxes = [np.hstack([centres - radius, centres + radius])]
         boxes += [np.concatenate([p.min(axis=0), p.max(axis=0)])[None] for p in self.polygons]
         derived = {
             "_segments": np.vstack([self.edges, walls]),
             "_first_edge": np.searchsorted(self.edge_polygon, np.arange(len(self.polygons) + 1)),
             "_boxes": np.vstack(boxes),
-            "_solid": np.flatnonzero(self.circles[:, 2] > 0.0),  # circles rays can hit
-            "_solid_discs": self.circles[self.circles[:, 2] > 0.0],
+            "_solid": solid,  # circles rays can hit
+            "_solid_discs": self.circles[solid],
             "_circle_reaches": {},
             "_lane_cache": {},
             "_edge_box": len(self.circles) + self.edge_polygon,
@@ -278,12 +292,7 @@ class Obstacles:
     def _grid(self, reach: float) -> CellLists:
         """The grid of the obstacles' boxes for queries of this reach, built once per reach."""
         cell = max(reach, self._cell_floor)
-        grid = self._grids.get(cell)
-        if grid is None:
-            if len(self._grids) >= _GRIDS_KEPT:
-                self._grids.clear()
-            grid = self._grids[cell] = CellLists(self._boxes, cell)
-        return grid
+        return kept(self._grids, cell, lambda: CellLists(self._boxes, cell))
 
     def _in_free_cells(self, points, max_range: float) -> bool:
         """Whether every point lies in a cell of `_free_cells(max_range)`: then _surface_within's
@@ -297,11 +306,9 @@ class Obstacles:
         point in it can meet an obstacle's box or come within max_range of a bounds wall's line,
         as _surface_within tests them (with their slack, and a margin for their rounding).
         Beyond the edges (the first and last row and column) nothing is free."""
-        table = self._free_tables.get(max_range)
-        if table is not None:
-            return table
-        if len(self._free_tables) >= _GRIDS_KEPT:
-            self._free_tables.clear()
+        return kept(self._free_tables, max_range, lambda: self._make_free_cells(max_range))
+
+    def _make_free_cells(self, max_range: float):
         xmin, ymin, xmax, ymax = self.bounds
         cell = self._cell_floor
         edges = [lo + cell * np.arange(math.ceil((hi - lo) / cell) + 1) for lo, hi in ((xmin, xmax), (ymin, ymax))]
@@ -317,8 +324,7 @@ class Obstacles:
         (near_x, wall_x), (near_y, wall_y) = blocked
         free = np.zeros((len(edges[0]) + 1, len(edges[1]) + 1), dtype=bool)
         free[1:-1, 1:-1] = ((near_x.T @ near_y) == 0) & ~wall_x[:, None] & ~wall_y
-        table = self._free_tables[max_range] = (edges[0], edges[1], free)
-        return table
+        return edges[0], edges[1], free
 
     def _split(self, query, obstacle):
         """Candidate pairs split into (query, circle) and (query, polygon)."""
@@ -590,12 +596,7 @@ class Obstacles:
 
     def _circle_reach_sq(self, max_range: float) -> np.ndarray:
         """rays.disc_reach_sq of every solid circle for rays of max_range, made once per max_range."""
-        reach_sq = self._circle_reaches.get(max_range)
-        if reach_sq is None:
-            if len(self._circle_reaches) >= _GRIDS_KEPT:
-                self._circle_reaches.clear()
-            reach_sq = self._circle_reaches[max_range] = rays.disc_reach_sq(self._solid_discs[:, 2], max_range)
-        return reach_sq
+        return kept(self._circle_reaches, max_range, lambda: rays.disc_reach_sq(self._solid_discs[:, 2], max_range))
 
     def _cast_sparse(self, origins, ux, uy, max_range: float, bodies, body_radius: float, self_index, body_pairs):
         """cast_rays on the flat (origin, candidate) pairs the grids propose."""
