@@ -27,7 +27,7 @@ from swarmrt.core.errors import UserError
 from swarmrt.run.experiment import Experiment, RunPlan, finished_summary, plan_runs, run_dir, validate
 from swarmrt.run.launching import LaunchRequest, run_launch
 from swarmrt.run.supervisor import EXIT_INTERRUPTED
-from swarmrt.run.sweep_plots import make_plots
+from swarmrt.run.sweep_plots import load_pyplot, make_plots
 from swarmrt.run.sweep_tables import write_tables
 from swarmrt.transport.process import start_forkserver, stop_forkserver
 
@@ -179,6 +179,8 @@ class Sweep:
         done = len(self.plans) - len(todo)
         if todo:
             start_forkserver(self.ctx, RUN_PRELOAD)  # here, before any thread of ours
+            # While the forkserver loads the runs' modules, a core is idle: the plots' imports.
+            threading.Thread(target=load_pyplot, name="load-pyplot").start()
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,

@@ -46,12 +46,19 @@ def line_label(key: str, value) -> str:
     return f"{key.split('.')[-1]} {format_value(value)}{unit}"
 
 
-def make_plots(exp: Experiment, rows: list[dict]) -> list[Path]:
+def load_pyplot():
+    """pyplot on the Agg backend (files, no display). Its imports cost ~0.5 s of CPU, which
+    the sweep spends in the background while its first run starts, not after its last."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def make_plots(exp: Experiment, rows: list[dict]) -> list[Path]:
+    plt = load_pyplot()
     ok = [r for r in rows if r["status"] == "ok"]
     paths = []
     for name, metric, x_key, line_key in PLOTS:
