@@ -29,7 +29,7 @@ from swarmrt.run.launching import LaunchRequest, run_launch
 from swarmrt.run.supervisor import EXIT_INTERRUPTED
 from swarmrt.run.sweep_plots import load_pyplot, make_plots
 from swarmrt.run.sweep_tables import write_tables
-from swarmrt.transport.process import start_forkserver, stop_forkserver
+from swarmrt.transport.process import freeze_inherited, start_forkserver, stop_forkserver
 
 STOP_WAIT = 10.0  # s for an interrupted run to write its summary and leave
 # What a run imports, loaded once into the runs' forkserver rather than by every run: a
@@ -72,6 +72,7 @@ def launch_request(exp: Experiment, plan: RunPlan) -> LaunchRequest:
 def launch_in_child(request: LaunchRequest, log_path: str) -> None:
     """A run's own process: a session of its own (a stop reaches every process of the run),
     stdout and stderr to its log, the launch's exit code as its own."""
+    freeze_inherited()
     os.setsid()
     fd = os.open(log_path, os.O_WRONLY | os.O_APPEND)
     os.dup2(fd, 1)

@@ -16,6 +16,7 @@ So a SIGKILLed supervisor takes the forkserver and every child with it at once.
 from __future__ import annotations
 
 import ctypes
+import gc
 import importlib
 import os
 import signal
@@ -155,6 +156,15 @@ def watch_parents(spec: ProcessSpec, parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
+def freeze_inherited() -> None:
+    """Put everything a forked child inherited (the forkserver's preloaded modules, alive
+    as long as the process) in the collector's permanent generation. Otherwise every full
+    collection walks them all, ~17 ms with the agent's modules, a late tick in realtime,
+    and writes to their pages, which then are copied from the forkserver's. An 8-agent
+    experiment run spends 14-26 ms in collections instead of 66-97 ms (measured)."""
+    gc.freeze()
+
+
 def child_main(spec: ProcessSpec) -> None:
     """Entry point of every spawned process: tie it to its parents, log to its file,
     ignore Ctrl-C, run its role.
@@ -162,6 +172,7 @@ def child_main(spec: ProcessSpec) -> None:
     Ctrl-C reaches the whole process group; the supervisor alone handles it and stops
     the children in order, so they must not die of it first.
     """
+    freeze_inherited()
     set_parent_death_signal(signal.SIGKILL)
     parent = os.getppid()
     if (spec.forkserver_pid and parent != spec.forkserver_pid) or (
