@@ -645,11 +645,12 @@ def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float
 
 
 def settle(
-    gains: ControllerGains, body: Body, k: Knowledge, memory: State | None
+    gains: ControllerGains, body: Body, k: Knowledge, memory: State | None, guarded: bool
 ) -> tuple[State, str | None, tuple[float, float] | None, tuple[float, float] | None, tuple[float, float], str]:
     """One agent's tick up to the field's terms, the steps that keep its memory: what it
-    remembers and sees, the stall detector, the escape in progress. (state, note, goal
-    and slot points, escape force, what the escape suspends)."""
+    remembers and sees, the stall detector, the escape in progress (`guarded`: the safety
+    filter is on, `safety.active`). (state, note, goal and slot points, escape force,
+    what the escape suspends)."""
     state = memory if isinstance(memory, State) else State()
     mem, near, seen = state.memory, state.near, state.seen
     sight = None
@@ -657,7 +658,7 @@ def settle(
         static = gap.static_returns(body, k)
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
-    if safety.active(gains, body):
+    if guarded:
         near = safety.recall(near, body, k, sight.static if sight is not None else None)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
@@ -668,10 +669,12 @@ def settle(
     return state, note, goal, slot, escape, suspend
 
 
-def command(gains: ControllerGains, body: Body, k: Knowledge, near: safety.Near, fx: float, fy: float):
+def command(
+    gains: ControllerGains, body: Body, budget: safety.Budget, k: Knowledge, near: safety.Near, fx: float, fy: float
+):
     """The body's command for the force: the car steers toward it, the differential drive
     drives along it, the double integrator takes it as acceleration (at most max_accel);
-    the safety filter has the last word."""
+    the safety filter has the last word (`budget`: its numbers, `safety.budget_of`)."""
     if body.model == "unicycle":
         speed, phi = steer(gains, body, k, fx, fy)
         return safety.filter_car(gains, body, k, near, speed, phi, CREEP * body.max_speed)
@@ -681,13 +684,14 @@ def command(gains: ControllerGains, body: Body, k: Knowledge, near: safety.Near,
     norm = math.hypot(fx, fy)
     if norm > body.max_accel:
         fx, fy = fx * body.max_accel / norm, fy * body.max_accel / norm
-    return safety.filter_accel(gains, body, k, near, (fx, fy))
+    return safety.keep(budget, k, near, (fx, fy))
 
 
 def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
-    state, note, goal, slot, escape, suspend = settle(gains, body, k, memory)
+    budget = safety.budget_of(gains, body)
+    state, note, goal, slot, escape, suspend = settle(gains, body, k, memory, budget.on)
     fx, fy = field_force(gains, body, k, goal, slot, escape, suspend)
-    return Command(command(gains, body, k, state.near, fx, fy), note), state
+    return Command(command(gains, body, budget, k, state.near, fx, fy), note), state
 
 
 def control_batch(
@@ -701,10 +705,11 @@ def control_batch(
     filter's quadratic program."""
     if len(knowledges) < BATCH_MIN:
         return [control(gains, body, k, m) for k, m in zip(knowledges, memories)]
-    settled = [settle(gains, body, k, m) for k, m in zip(knowledges, memories)]
+    budget = safety.budget_of(gains, body)
+    settled = [settle(gains, body, k, m, budget.on) for k, m in zip(knowledges, memories)]
     states = [s[0] for s in settled]
     accel = body.model not in ("unicycle", "differential_drive")
-    guarded = accel and safety.active(gains, body)
+    guarded = accel and budget.on
     swarm = apf_batch.Swarm(
         knowledges,
         [safety.sensed(k, st.near) if st.near else k.obstacle_points for k, st in zip(knowledges, states)]
@@ -714,7 +719,8 @@ def control_batch(
     fx, fy = field_forces(gains, body, knowledges, settled, swarm)
     if not accel:
         u = [
-            command(gains, body, k, st.near, x, y) for k, st, x, y in zip(knowledges, states, fx.tolist(), fy.tolist())
+            command(gains, body, budget, k, st.near, x, y)
+            for k, st, x, y in zip(knowledges, states, fx.tolist(), fy.tolist())
         ]
     else:
         norm = apf_batch.hypot(fx, fy)

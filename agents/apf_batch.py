@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from agents.interface import Body, Knowledge, Neighbour
-from agents.safety import EPS, barrier, binding_reach, pair_reach
+from agents.safety import EPS, barrier, budget_of, reaches
 
 if TYPE_CHECKING:  # the law's parameters: apf imports this module, so for the type only
     from agents.apf import Params as ControllerGains
@@ -153,19 +153,20 @@ def breaks(
     gains: ControllerGains, body: Body, s: Swarm, ux: np.ndarray, uy: np.ndarray, limit: np.ndarray
 ) -> np.ndarray:
     """[N]: whether a barrier breaks each agent's command (ux, uy), |u| = limit <= max_accel
-    (math.hypot's): that `safety.accel_constraints(gains, body, k, near, limit, kept_by=u)`
-    is not empty. Whether any breaks it does not depend on the order they are tried in, so
-    all are tried at once."""
-    brake, rate = gains.safety_brake * body.max_accel, gains.safety_rate
-    reach = body.radius + gains.safety_margin
+    (math.hypot's): that some barrier of `safety.binding(budget, k, near, limit)` does.
+    Whether any breaks it does not depend on the order they are tried in, so all are
+    tried at once."""
+    budget = budget_of(gains, body)
+    brake, rate, reach = budget.brake, budget.rate, budget.reach
     slack = limit / rate
     out = np.zeros(len(limit), dtype=bool)
     rows = np.flatnonzero(s.sensed.any(axis=1))
     if len(rows):
         x, y, vx, vy = s.x[rows], s.y[rows], s.vx[rows], s.vy[rows]
-        speed, slack_r = hypot(vx, vy).tolist(), slack[rows].tolist()
-        closing2 = np.array([binding_reach(w, reach, brake, rate, a) for w, a in zip(speed, slack_r)])
-        receding2 = np.asarray(binding_reach(0.0, reach, brake, rate, slack[rows]))  # its floats, for many
+        receding2, c0, c1, c2 = reaches(reach, brake, rate, slack[rows])  # their floats, for many
+        speed = hypot(vx, vy)
+        far = c0 + speed * (c1 + speed * c2)
+        closing2 = far * far
         dx, dy = x[:, None] - s.px[rows], y[:, None] - s.py[rows]
         d2 = dx * dx + dy * dy
         bound = np.where(dx * vx[:, None] + dy * vy[:, None] >= 0.0, receding2[:, None], closing2[:, None])
@@ -173,10 +174,9 @@ def breaks(
         c = barrier(dx[i, j], dy[i, j], vx[i], vy[i], reach, brake, rate, 1.0, np.sqrt, np.maximum)
         out[rows[i[kept_broken(c, ux[rows][i], uy[rows][i], limit[rows][i])]]] = True
     if s.records:
-        pair = reach + body.radius
-        pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
-        receding2 = np.asarray(binding_reach(0.0, pair, pair_brake, rate, slack))[:, None]
-        c0, c1, c2 = pair_reach(pair, pair_brake, rate, slack)
+        pair, pair_brake = budget.pair, budget.pair_brake
+        receding2, c0, c1, c2 = reaches(pair, pair_brake, rate, 2.0 * slack)  # half the share
+        receding2 = receding2[:, None]
         nvx, nvy = s.rvx[s.index], s.rvy[s.index]
         age = (s.tick[:, None] - s.rtick[s.index]) * body.dt
         dx, dy = s.x[:, None] - (s.rx[s.index] + nvx * age), s.y[:, None] - (s.ry[s.index] + nvy * age)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
@@ -35,6 +36,34 @@ from swarmrt.core.fields import opt as param
 from swarmrt.core.schema import ESCAPE_STREAM
 
 T = TypeVar("T")
+
+
+MAX_LAWS = 64  # (params, body) pairs a `per_law` keeps: a run has a few, a test session more
+
+
+def per_law(make: Callable[[Any, Body], T]) -> Callable[[Any, Body], T]:
+    """`make(params, body)` worked out once per (params, body) and kept: the numbers a law
+    derives from its gains and body alone, which every agent would otherwise work out
+    again every tick. Kept by identity, as hashing the params costs more than most of
+    what it saves, and the last pair asked for first (the agents of a run share a few
+    pairs, asked for in runs of one); each entry holds its params and body, so that
+    their ids are not reused while it is kept; past MAX_LAWS entries it starts afresh."""
+    kept: dict[tuple[int, int], tuple[Any, Body, T]] = {}
+    last: tuple[Any, Any, Any] = (object(), object(), None)  # matches no pair
+
+    def of(params: Any, body: Body) -> T:
+        nonlocal last
+        if params is last[0] and body is last[1]:
+            return last[2]
+        entry = kept.get((id(params), id(body)))
+        if entry is None:
+            if len(kept) >= MAX_LAWS:
+                kept.clear()
+            entry = kept[(id(params), id(body))] = (params, body, make(params, body))
+        last = entry
+        return entry[2]
+
+    return of
 
 
 def slot_init(cls: type[T]) -> type[T]:
@@ -82,6 +111,7 @@ __all__ = [
     "non_negative",
     "non_negative_int",
     "param",
+    "per_law",
     "positive",
     "positive_finite",
     "probability",

@@ -27,9 +27,11 @@ commands its speed directly, so its barrier is h >= 0 itself: a speed interval.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from agents.interface import Body, Knowledge, centres_at
+from agents.interface import Body, Knowledge, centres_at, per_law
 from swarmrt.core.onboard import unexplained_points
 
 if TYPE_CHECKING:  # the law's parameters: apf imports this module, so for the type only
@@ -51,6 +53,30 @@ def active(gains: ControllerGains, body: Body) -> bool:
     return gains.safety and math.isfinite(body.max_accel)
 
 
+@dataclass(frozen=True, slots=True)
+class Budget:
+    """The double integrator's filter numbers that depend on the gains and body alone,
+    worked out once per (gains, body) (`budget_of`): every agent asks every tick."""
+
+    on: bool  # `active`
+    brake: float  # A = safety_brake * max_accel
+    rate: float  # safety_rate
+    reach: float  # D from a sensed point: radius + safety_margin
+    pair: float  # D from a heard neighbour's centre: reach + radius
+    pair_brake: float  # 2 A: both brake
+    max_accel: float
+    dt: float
+
+    @classmethod
+    def of(cls, gains: ControllerGains, body: Body) -> Budget:
+        brake, reach = gains.safety_brake * body.max_accel, body.radius + gains.safety_margin
+        on = active(gains, body)
+        return cls(on, brake, gains.safety_rate, reach, reach + body.radius, 2.0 * brake, body.max_accel, body.dt)
+
+
+budget_of = per_law(Budget.of)
+
+
 # --- what the filter remembers: the returns the ring no longer sees -----------------------
 
 
@@ -68,8 +94,10 @@ def recall(near: Near, body: Body, k: Knowledge, static: tuple[Point, ...] | Non
     already (the same points, in the same order, as sorting them out of the near ones).
     With nothing new and nothing forgotten, the memory is returned as it was (the same dict).
     """
-    reach2, x0, y0 = NEAR * NEAR, k.x, k.y
     points = k.obstacle_points if static is None else static
+    if not near and not points:
+        return near  # nothing near, as before, and nothing sensed: most ticks in the open
+    reach2, x0, y0 = NEAR * NEAR, k.x, k.y
     fresh = []
     for x, y in points:  # a loop, not a comprehension: most ticks append nothing, and it costs less
         if (x - x0) * (x - x0) + (y - y0) * (y - y0) <= reach2:
@@ -126,69 +154,61 @@ def barrier(dx, dy, wx, wy, margin: float, a: float, rate: float, share: float, 
     return dx / d, dy / d, b
 
 
-def binding_reach(w: float, margin: float, a: float, rate: float, slack: float) -> float:
-    """The squared distance beyond which a barrier cannot bind (b <= -limit whatever the
-    bearing) for a relative speed of at most w, w = 0 for an offset that is not closing;
-    slack = limit / (rate share).
+def reaches(margin: float, a: float, rate: float, slack):
+    """(receding2, c0, c1, c2): the squared distance beyond which a barrier cannot bind
+    (b <= -limit whatever the bearing) when its offset is not closing, and the distance
+    for a closing one as the polynomial far = c0 + w (c1 + w c2) of a bound w on its
+    relative speed; slack = limit / (rate share), a float or an array of one a row.
 
     Not closing (d' >= 0), b <= -share rate s, so s >= limit / (rate share) is enough;
     closing, b <= share (-rate (s - w) + a w / s), which is <= -limit once
-    s >= w + limit / (rate share) + sqrt(a w / rate). With s^2 = 2 a (d - margin)."""
-    far = margin + ((w + slack) ** 2 + a * w / rate) / a if w > 0.0 else margin + slack * slack / (2.0 * a)
-    return far * far
+    s >= w + limit / (rate share) + sqrt(a w / rate). With s^2 = 2 a (d - margin):
+    far = margin + ((w + slack)^2 + a w / rate) / a, whose polynomial's coefficients are
+    raised by ROUNDING so that it is never below that closed form's floats."""
+    receding = margin + slack * slack / (2.0 * a)
+    c0 = (margin + slack * slack / a) * ROUNDING
+    c1 = (2.0 * slack + a / rate) / a * ROUNDING
+    c2 = ROUNDING / a
+    return receding * receding, c0, c1, c2
 
 
-def pair_reach(pair: float, pair_brake: float, rate: float, slack):
-    """binding_reach(w, ...) of a closing neighbour as the polynomial far = c0 + w (c1 + w c2):
-    (c0, c1, c2), raised by ROUNDING so that it is never below binding_reach's floats
-    (`slack` a float, or an array of one a receiver)."""
-    c0 = (pair + slack * slack / pair_brake) * ROUNDING
-    c1 = (2.0 * slack + pair_brake / rate) / pair_brake * ROUNDING
-    c2 = ROUNDING / pair_brake
-    return c0, c1, c2
+def accel_constraints(gains: ControllerGains, body: Body, k: Knowledge, near: Near, limit: float) -> list[Constraint]:
+    """Every barrier that could bind for an acceleration of at most `limit` (`binding`)."""
+    return list(binding(budget_of(gains, body), k, near, limit))
 
 
-def accel_constraints(
-    gains: ControllerGains,
-    body: Body,
-    k: Knowledge,
-    near: Near,
-    limit: float,
-    kept_by: tuple[float, float] | None = None,
-) -> list[Constraint]:
-    """Every barrier that could bind for an acceleration of at most `limit`: one for each
-    sensed point (full share, braking A), one for each heard neighbour (where its broadcast
-    puts it now, `Neighbour.at`; relative velocity, braking 2 A, half the share). Offsets
-    beyond their binding reach are skipped before any square root: most of them. With
-    `kept_by`, only the first barrier that command breaks, if any (the common question)."""
-    brake, rate = gains.safety_brake * body.max_accel, gains.safety_rate
-    reach = body.radius + gains.safety_margin
+def binding(budget: Budget, k: Knowledge, near: Near, limit: float) -> Iterator[Constraint]:
+    """Every barrier that could bind for an acceleration of at most `limit`, in order: one
+    for each sensed point (full share, braking A), one for each heard neighbour (where its
+    broadcast puts it now, `Neighbour.at`; relative velocity, braking 2 A, half the share).
+    Offsets beyond their binding reach (`reaches`; a neighbour's |w| at most its L1 norm)
+    are skipped before any square root: most of them. A generator, so that the common
+    question (does the command break one?) ends at the first it breaks."""
+    brake, rate = budget.brake, budget.rate
     x, y, vx, vy = k.x, k.y, k.vx, k.vy
-    out = []
     slack = limit / rate
     points: tuple[Point, ...] | list[Point] = k.obstacle_points
     if near:
         tick = k.tick
         points = [*points, *(p[:2] for p in near.values() if p[2] != tick)]
     if points:  # (the reaches only for points to test)
-        closing2 = binding_reach(math.hypot(vx, vy), reach, brake, rate, slack)
-        receding2 = binding_reach(0.0, reach, brake, rate, slack)
+        reach = budget.reach
+        receding2, c0, c1, c2 = reaches(reach, brake, rate, slack)
+        w = math.hypot(vx, vy)
+        far = c0 + w * (c1 + w * c2)
+        closing2 = far * far
         for ox, oy in points:
             dx, dy = x - ox, y - oy
             d2 = dx * dx + dy * dy
             if EPS * EPS < d2 < (receding2 if dx * vx + dy * vy >= 0.0 else closing2):
                 c = barrier(dx, dy, vx, vy, reach, brake, rate, 1.0)
-                if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
-                    out.append(c)
-                    if kept_by is not None:
-                        return out
+                if c[2] >= -limit:
+                    yield c
     if not k.neighbours:
-        return out
-    pair = reach + body.radius
-    pair_brake, slack = 2.0 * brake, 2.0 * slack  # half the share
-    receding2 = binding_reach(0.0, pair, pair_brake, rate, slack)
-    c0, c1, c2 = pair_reach(pair, pair_brake, rate, slack)
-    tick, dt = k.tick, body.dt
+        return
+    pair, pair_brake = budget.pair, budget.pair_brake
+    receding2, c0, c1, c2 = reaches(pair, pair_brake, rate, 2.0 * slack)  # half the share
+    tick, dt = k.tick, budget.dt
     for nb in k.neighbours:
         nvx, nvy = nb.vx, nb.vy
         age = (tick - nb.tick) * dt  # Neighbour.at inline, the same floats: the hot path
@@ -198,33 +218,36 @@ def accel_constraints(
         if d2 >= receding2:
             if dx * wx + dy * wy >= 0.0:
                 continue  # beyond reach, receding
-            w = abs(wx) + abs(wy)  # |w| is at most its L1 norm
+            w = abs(wx) + abs(wy)
             far = c0 + w * (c1 + w * c2)
             if d2 >= far * far:
                 continue  # beyond reach, closing
         if d2 <= EPS * EPS:
             continue
         c = barrier(dx, dy, wx, wy, pair, pair_brake, rate, 0.5)
-        if c[2] >= -limit and (kept_by is None or c[0] * kept_by[0] + c[1] * kept_by[1] < c[2]):
-            out.append(c)
-            if kept_by is not None:
-                return out
-    return out
+        if c[2] >= -limit:
+            yield c
 
 
 def filter_accel(
     gains: ControllerGains, body: Body, k: Knowledge, near: Near, u: tuple[float, float]
 ) -> tuple[float, float]:
-    """The acceleration closest to `u` (|u| <= max_accel) that keeps every barrier.
+    """The acceleration closest to `u` (|u| <= max_accel) that keeps every barrier (`keep`)."""
+    return keep(budget_of(gains, body), k, near, u)
 
-    First only the barriers that could bind at |u| (n.u >= -|u| >= b for the others): if
-    `u` keeps those, it keeps them all and is returned untouched. Otherwise the program
-    takes every barrier that could bind anywhere in the disc."""
-    if not active(gains, body):
+
+def keep(budget: Budget, k: Knowledge, near: Near, u: tuple[float, float]) -> tuple[float, float]:
+    """filter_accel with the budget at hand. First only the barriers that could bind at
+    |u| (n.u >= -|u| >= b for the others): if `u` keeps those, it keeps them all and is
+    returned untouched. Otherwise the program takes every barrier that could bind
+    anywhere in the disc."""
+    if not budget.on:
         return u
-    if not accel_constraints(gains, body, k, near, math.hypot(*u), kept_by=u):
-        return u  # nothing binds: the nominal command, untouched
-    return closest_kept(gains, body, k, near, u)
+    ux, uy = u
+    for nx, ny, b in binding(budget, k, near, math.hypot(ux, uy)):
+        if nx * ux + ny * uy < b:
+            return closest_feasible(u, list(binding(budget, k, near, budget.max_accel)), budget.max_accel)
+    return u  # nothing binds: the nominal command, untouched
 
 
 def closest_kept(

@@ -171,6 +171,41 @@ def test_heard_neighbours_and_unheard_bodies_both_hold_the_agent_off():
     assert filtered(seen, (1.0, 0.0))[0] < 0.0
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(0.05, 1.0),  # margin (a body radius at least)
+    st.floats(0.1, 10.0),  # braking a
+    st.floats(0.5, 20.0),  # rate
+    st.floats(0.0, 6.0),  # limit
+    st.floats(-math.pi, math.pi),  # bearing of the offset
+    st.floats(-math.pi, math.pi),  # direction of the relative velocity
+    st.floats(0.0, 3.0),  # relative speed
+)
+def test_no_barrier_beyond_its_reach_can_bind(margin, a, rate, limit, bearing, heading, speed):
+    """The filter skips an offset beyond its reach without its barrier: there the barrier
+    must not bind (b < -limit), closing (by the L1 bound on |w|) or not."""
+    slack = limit / rate
+    receding2, c0, c1, c2 = safety.reaches(margin, a, rate, slack)
+    wx, wy = speed * math.cos(heading), speed * math.sin(heading)
+    closing = math.cos(bearing) * wx + math.sin(bearing) * wy < 0.0
+    w = abs(wx) + abs(wy)
+    far = c0 + w * (c1 + w * c2) if closing else math.sqrt(receding2)
+    assert far >= margin + ((w + slack) ** 2 + a * w / rate) / a if closing else far * far == receding2
+    d = far * (1.0 + 1e-9)
+    _, _, b = safety.barrier(d * math.cos(bearing), d * math.sin(bearing), wx, wy, margin, a, rate, 1.0)
+    assert b <= -limit + 1e-9
+
+
+def test_the_budget_is_worked_out_once_per_gains_and_body():
+    budget = safety.budget_of(G, BODY)
+    assert safety.budget_of(G, BODY) is budget
+    wider = dataclasses.replace(G, safety_margin=0.2)
+    assert safety.budget_of(wider, BODY).reach == BODY.radius + 0.2
+    assert safety.budget_of(G, BODY) is budget  # the first pair is still kept
+    assert budget.pair == BODY.radius + G.safety_margin + BODY.radius
+    assert budget.pair_brake == 2.0 * G.safety_brake * BODY.max_accel
+
+
 def test_seed_point_masses_have_no_filter():
     unlimited = dataclasses.replace(BODY, max_accel=math.inf)
     assert not safety.active(G, unlimited)
