@@ -684,7 +684,8 @@ def command(
     norm = math.hypot(fx, fy)
     if norm > body.max_accel:
         fx, fy = fx * body.max_accel / norm, fy * body.max_accel / norm
-    return safety.keep(budget, k, near, (fx, fy))
+        norm = math.hypot(fx, fy)
+    return safety.keep(budget, k, near, (fx, fy), norm)
 
 
 def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
@@ -733,7 +734,7 @@ def control_batch(
             limit = norm.copy()  # |u|: the force's where it was not clipped
             limit[over] = apf_batch.hypot(ux[over], uy[over])
             for i in np.flatnonzero(apf_batch.breaks(gains, body, swarm, ux, uy, limit)).tolist():
-                u[i] = safety.closest_kept(gains, body, knowledges[i], states[i].near, u[i])
+                u[i] = safety.solve(budget, knowledges[i], states[i].near, u[i])
     return [(Command(ui, s[1]), s[0]) for ui, s in zip(u, settled)]
 
 

@@ -172,11 +172,6 @@ def reaches(margin: float, a: float, rate: float, slack):
     return receding * receding, c0, c1, c2
 
 
-def accel_constraints(gains: ControllerGains, body: Body, k: Knowledge, near: Near, limit: float) -> list[Constraint]:
-    """Every barrier that could bind for an acceleration of at most `limit` (`binding`)."""
-    return list(binding(budget_of(gains, body), k, near, limit))
-
-
 def binding(budget: Budget, k: Knowledge, near: Near, limit: float) -> Iterator[Constraint]:
     """Every barrier that could bind for an acceleration of at most `limit`, in order: one
     for each sensed point (full share, braking A), one for each heard neighbour (where its
@@ -233,29 +228,27 @@ def filter_accel(
     gains: ControllerGains, body: Body, k: Knowledge, near: Near, u: tuple[float, float]
 ) -> tuple[float, float]:
     """The acceleration closest to `u` (|u| <= max_accel) that keeps every barrier (`keep`)."""
-    return keep(budget_of(gains, body), k, near, u)
+    return keep(budget_of(gains, body), k, near, u, math.hypot(*u))
 
 
-def keep(budget: Budget, k: Knowledge, near: Near, u: tuple[float, float]) -> tuple[float, float]:
-    """filter_accel with the budget at hand. First only the barriers that could bind at
-    |u| (n.u >= -|u| >= b for the others): if `u` keeps those, it keeps them all and is
-    returned untouched. Otherwise the program takes every barrier that could bind
-    anywhere in the disc."""
-    if not budget.on:
-        return u
+def keep(budget: Budget, k: Knowledge, near: Near, u: tuple[float, float], norm: float) -> tuple[float, float]:
+    """filter_accel with the budget at hand and norm = |u| (math.hypot's: the clip to
+    max_accel has it). First only the barriers that could bind at |u| (n.u >= -|u| >= b
+    for the others): if `u` keeps those, it keeps them all and is returned untouched.
+    Otherwise the program (`solve`) takes every barrier that could bind in the disc."""
+    if not budget.on or not (k.obstacle_points or k.neighbours or near):
+        return u  # no filter, or nothing sensed, remembered or heard to keep clear of
     ux, uy = u
-    for nx, ny, b in binding(budget, k, near, math.hypot(ux, uy)):
+    for nx, ny, b in binding(budget, k, near, norm):
         if nx * ux + ny * uy < b:
-            return closest_feasible(u, list(binding(budget, k, near, budget.max_accel)), budget.max_accel)
+            return solve(budget, k, near, u)
     return u  # nothing binds: the nominal command, untouched
 
 
-def closest_kept(
-    gains: ControllerGains, body: Body, k: Knowledge, near: Near, u: tuple[float, float]
-) -> tuple[float, float]:
+def solve(budget: Budget, k: Knowledge, near: Near, u: tuple[float, float]) -> tuple[float, float]:
     """filter_accel's answer once a barrier binds `u`: the quadratic program over every
     barrier that could bind anywhere in the disc."""
-    return closest_feasible(u, accel_constraints(gains, body, k, near, body.max_accel), body.max_accel)
+    return closest_feasible(u, list(binding(budget, k, near, budget.max_accel)), budget.max_accel)
 
 
 # --- the quadratic program: closest point of a disc cut by half-planes -----------------------

@@ -269,7 +269,7 @@ def test_a_neighbour_is_placed_where_its_broadcast_puts_it():
     expected = safety.barrier(
         k.x - ox, k.y - oy, k.vx - heard.vx, k.vy - heard.vy, reach + BODY.radius, brake, G.safety_rate, 0.5
     )
-    assert safety.accel_constraints(G, BODY, k, {}, BODY.max_accel) == [expected]
+    assert list(safety.binding(safety.budget_of(G, BODY), k, {}, BODY.max_accel)) == [expected]
 
 
 # --- the polar histogram and passages -------------------------------------------------------
