@@ -39,6 +39,7 @@ from agents.interface import (
     fraction,
     non_negative,
     param,
+    per_law,
     positive,
     slot_init,
 )
@@ -154,6 +155,28 @@ class Sight:
 
 def initial_memory(gains: ControllerGains, body: Body) -> State:
     return State()
+
+
+def stall_ticks(gains: ControllerGains, body: Body) -> int:
+    """A stall window in ticks (at least one)."""
+    return max(1, round(gains.stall_window / body.dt))
+
+
+@dataclass(frozen=True, slots=True)
+class Law:
+    """What the law derives from its gains and body alone, worked out once per (gains,
+    body) (`law_of`) rather than by every agent every tick."""
+
+    window: int  # stall_ticks
+    auto: bool  # escape = "auto": the agent looks (`Sight`)
+    budget: safety.Budget  # the safety filter's numbers
+
+    @classmethod
+    def of(cls, gains: ControllerGains, body: Body) -> Law:
+        return cls(stall_ticks(gains, body), gains.escape == "auto", safety.budget_of(gains, body))
+
+
+law_of = per_law(Law.of)
 
 
 # --- the force terms, each a pure function of plain numbers ----------------------------
@@ -334,9 +357,10 @@ def _unit(x: float, y: float) -> tuple[float, float]:
 
 
 def watch_progress(
-    gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None
+    gains: ControllerGains, body: Body, k: Knowledge, goal, mem: Memory, sight: Sight | None, window: int
 ) -> tuple[Memory, str | None]:
-    """The stall detector: no progress toward the goal over stall_window while far from it.
+    """The stall detector: no progress toward the goal over stall_window (`window` ticks,
+    `stall_ticks`) while far from it.
 
     Progress is an improvement of the best distance so far by at least stall_progress.
     A stall is reported (and an escape started) once per window without progress; the
@@ -383,7 +407,6 @@ def watch_progress(
         note = "escaped"
     if mem.mouth is not None and gap.through(mem.mouth, k.x, k.y)[0] >= gains.escape_radius:
         mem = evolve(mem, strategy="", mouth=None)  # through the passage: the field takes over
-    window = max(1, round(gains.stall_window / body.dt))
     if sight is not None and mem.mouth is None and k.tick % LOOK_EVERY == 0:
         # A wall follow looks all along; anything else once it is slow (LOOK_AFTER of a window).
         if mem.following or k.tick - mem.best_tick >= LOOK_AFTER * window:
@@ -437,7 +460,7 @@ def begin(
 ) -> Memory:
     """Set up one escape strategy at the agent's present state."""
     rng = np.random.default_rng([body.seed, ESCAPE_STREAM, k.id, mem.stalls])
-    window = max(1, round(gains.stall_window / body.dt))
+    window = stall_ticks(gains, body)
     if strategy == "perturb":
         # A random direction, but never toward the goal: that is where the agent is stuck.
         angle = math.atan2(goal[1] - k.y, goal[0] - k.x) + float(rng.uniform(0.5 * math.pi, 1.5 * math.pi))
@@ -645,24 +668,24 @@ def steer(gains: ControllerGains, body: Body, k: Knowledge, fx: float, fy: float
 
 
 def settle(
-    gains: ControllerGains, body: Body, k: Knowledge, memory: State | None, guarded: bool
+    gains: ControllerGains, body: Body, k: Knowledge, memory: State | None, law: Law
 ) -> tuple[State, str | None, tuple[float, float] | None, tuple[float, float] | None, tuple[float, float], str]:
     """One agent's tick up to the field's terms, the steps that keep its memory: what it
-    remembers and sees, the stall detector, the escape in progress (`guarded`: the safety
-    filter is on, `safety.active`). (state, note, goal and slot points, escape force,
+    remembers and sees, the stall detector, the escape in progress (`law`: the gains'
+    and body's numbers, `law_of`). (state, note, goal and slot points, escape force,
     what the escape suspends)."""
     state = memory if isinstance(memory, State) else State()
     mem, near, seen = state.memory, state.near, state.seen
     sight = None
-    if gains.escape == "auto":
+    if law.auto:
         static = gap.static_returns(body, k)
         seen = gap.remember(seen, k, static, body.dt)
         sight = Sight(seen, static)
-    if guarded:
+    if law.budget.on:
         near = safety.recall(near, body, k, sight.static if sight is not None else None)
     goal, slot = steer_goal(k)
     # A slot that moves with the leader is tracked, not reached: no stall to detect.
-    mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight)
+    mem, note = watch_progress(gains, body, k, goal if slot is None else None, mem, sight, law.window)
     escape, suspend, mem = escape_force(gains, body, k, goal, mem, sight)
     if mem is not state.memory or near is not state.near or seen is not state.seen:
         state = State(mem, near, seen)
@@ -689,10 +712,10 @@ def command(
 
 
 def control(gains: ControllerGains, body: Body, k: Knowledge, memory: State | None) -> tuple[Command, State]:
-    budget = safety.budget_of(gains, body)
-    state, note, goal, slot, escape, suspend = settle(gains, body, k, memory, budget.on)
+    law = law_of(gains, body)
+    state, note, goal, slot, escape, suspend = settle(gains, body, k, memory, law)
     fx, fy = field_force(gains, body, k, goal, slot, escape, suspend)
-    return Command(command(gains, body, budget, k, state.near, fx, fy), note), state
+    return Command(command(gains, body, law.budget, k, state.near, fx, fy), note), state
 
 
 def control_batch(
@@ -706,8 +729,9 @@ def control_batch(
     filter's quadratic program."""
     if len(knowledges) < BATCH_MIN:
         return [control(gains, body, k, m) for k, m in zip(knowledges, memories)]
-    budget = safety.budget_of(gains, body)
-    settled = [settle(gains, body, k, m, budget.on) for k, m in zip(knowledges, memories)]
+    law = law_of(gains, body)
+    budget = law.budget
+    settled = [settle(gains, body, k, m, law) for k, m in zip(knowledges, memories)]
     states = [s[0] for s in settled]
     accel = body.model not in ("unicycle", "differential_drive")
     guarded = accel and budget.on
