@@ -14,9 +14,9 @@ import math
 
 import pytest
 
-from agents import apf
+from agents import apf, safety
 from agents.apf import ControllerGains
-from agents.interface import Body, Command, Knowledge, Neighbour
+from agents.interface import MAX_LAWS, Body, Command, Knowledge, Neighbour
 
 # Every term off; a test turns on what it checks. escape "none" keeps the law deterministic.
 QUIET = ControllerGains(
@@ -202,6 +202,17 @@ def test_acceleration_is_clipped_to_max_accel_keeping_its_direction():
     assert math.hypot(*u) == pytest.approx(2.0)
     small = command(gains(k_goal=1.0, goal_switch=1.0), knowledge(goal=(3.0, -4.0)), body(max_accel=2.0))
     assert small == approx((0.6, -0.8))
+
+
+def test_the_laws_numbers_are_worked_out_once_per_gains_and_body():
+    g, b = gains(stall_window=3.0), body()
+    law = apf.law_of(g, b)
+    assert apf.law_of(g, b) is law
+    assert law.window == 60 and not law.auto and law.budget is safety.budget_of(g, b)
+    # Many pairs (past MAX_LAWS: the cache starts afresh) each get their own numbers.
+    many = [gains(stall_window=0.05 * i, escape="auto") for i in range(1, MAX_LAWS + 10)]
+    assert [apf.law_of(m, b).window for m in many] == list(range(1, MAX_LAWS + 10))
+    assert apf.law_of(g, b).window == 60 and apf.law_of(many[0], b).auto
 
 
 def test_control_is_pure():
