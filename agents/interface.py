@@ -53,8 +53,9 @@ def per_law(make: Callable[[Any, Body], T]) -> Callable[[Any, Body], T]:
 
     def of(params: Any, body: Body) -> T:
         nonlocal last
-        if params is last[0] and body is last[1]:
-            return last[2]
+        seen = last  # read once: another thread may replace it
+        if params is seen[0] and body is seen[1]:
+            return seen[2]
         entry = kept.get((id(params), id(body)))
         if entry is None:
             if len(kept) >= MAX_LAWS:
