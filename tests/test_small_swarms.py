@@ -13,6 +13,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import scalar_reference as ref
 from hypothesis import assume, given
 from hypothesis import strategies as st
@@ -21,7 +22,7 @@ from test_broad_phase import EXAMPLES, broad_phase, coordinate, reaches, worlds
 from swarmrt.config.world import load_world
 from swarmrt.core import geometry
 from swarmrt.core.messages import Cmd, encode
-from swarmrt.core.physics import BodyLimits, BodyState, Neighbours, integrate
+from swarmrt.core.physics import BodyLimits, BodyState, Neighbours, integrate, resolve_contacts
 from swarmrt.core.sensing import ring_bearings
 from swarmrt.core.world_model import WorldModel
 
@@ -117,10 +118,10 @@ def test_no_point_of_a_free_cell_has_a_surface_within_reach(world, max_range, se
 def test_a_swarm_in_free_cells_is_answered_without_the_search(monkeypatch):
     obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
     pos = np.array([[5.0, 5.0], [9.0, 5.0]])
-    assert obstacles._in_free_cells(pos, 0.2)
-    assert not obstacles._in_free_cells(np.vstack([pos, [[15.0, 13.9]]]), 0.2)  # by the circle
-    assert not obstacles._in_free_cells(np.vstack([pos, [[19.9, 5.0]]]), 0.2)  # by a wall
-    assert not obstacles._in_free_cells(np.vstack([pos, [[25.0, 5.0]]]), 0.2)  # out of the bounds
+    assert obstacles.clear_of(pos, 0.2)
+    assert not obstacles.clear_of(np.vstack([pos, [[15.0, 13.9]]]), 0.2)  # by the circle
+    assert not obstacles.clear_of(np.vstack([pos, [[19.9, 5.0]]]), 0.2)  # by a wall
+    assert not obstacles.clear_of(np.vstack([pos, [[25.0, 5.0]]]), 0.2)  # out of the bounds
 
     def searched(*args):
         raise AssertionError("the broad phase was asked")
@@ -171,3 +172,71 @@ def test_a_small_swarm_senses_and_moves_as_through_the_general_paths():
         fast = world_hash(world_file, agents, 40)
         with broad_phase(0):
             assert world_hash(world_file, agents, 40) == fast
+
+
+@EXAMPLES
+@given(worlds(), coordinate(0.0, 0.3))
+def test_surface_search_skips_exactly_the_points_in_free_cells(world, max_range):
+    """Only the points outside free cells are searched, and their answers are the reference's."""
+    obstacles, pos, _ = world
+    free = obstacles._free_points(pos, max_range)
+    searched = []
+    search = obstacles._surface_search
+
+    def recorded(points, reach):
+        searched.append(points.copy())
+        return search(points, reach)
+
+    object.__setattr__(obstacles, "_surface_search", recorded)
+    distance, closest = obstacles.surface_distance(pos, max_range)
+    if free.any() and free.all():
+        assert searched == []
+    else:
+        assert len(searched) == 1 and same_bits(searched[0], pos[~free] if free.any() else pos)
+    for n, p in enumerate(pos.tolist()):
+        d, at = ref.surface_distance(obstacles, *p, max_range)
+        assert same_bits(distance[n : n + 1], np.array([d]))
+        assert same_bits(closest[n], np.array(at, dtype=float))
+
+
+def test_a_contact_search_with_no_pair_and_every_body_in_free_cells_asks_no_surface(monkeypatch):
+    obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
+    state = BodyState(np.array([[5.0, 5.0], [9.0, 5.0]]), np.ones((2, 2)), np.zeros(2), np.zeros(2))
+    near = Neighbours.of(state.pos, 1.0)
+
+    def searched(*args):
+        raise AssertionError("the surface was asked")
+
+    monkeypatch.setattr(geometry.Obstacles, "surface_distance", searched)
+    moved, pairs, touching = resolve_contacts(state, obstacles, 0.1, near=near)
+    assert pairs == [] and touching == []
+    assert same_bits(moved.pos, state.pos) and same_bits(moved.vel, state.vel)
+    with pytest.raises(AssertionError):  # a body by the circle is looked at
+        resolve_contacts(
+            BodyState(np.array([[15.0, 13.95]]), np.ones((1, 2)), np.zeros(1), np.zeros(1)), obstacles, 0.1
+        )
+
+
+@EXAMPLES
+@given(st.integers(0, 12), st.floats(0.0, 3.0), st.integers(0, 2**32 - 1))
+def test_neighbours_at_their_own_reach_are_all_of_them(n, reach, seed):
+    """within(reach, inclusive) hands back the search's own pairs, the ones the test would keep."""
+    pos = np.random.default_rng(seed).uniform(0, 4, (n, 2))
+    near = Neighbours.of(pos, reach)
+    i, j = near.within(reach, inclusive=True)
+    assert i is near.i and j is near.j
+    keep = near.d2 <= reach * reach
+    assert keep.all()
+    lower_i, lower_j = near.within(reach, inclusive=True, lower=True)
+    assert same_bits(lower_i, near.i[near.i < near.j]) and same_bits(lower_j, near.j[near.i < near.j])
+
+
+def test_a_swarm_all_moving_fast_takes_its_headings_from_the_velocities(monkeypatch):
+    rng = np.random.default_rng(3)
+    state = BodyState(rng.uniform(0, 5, (6, 2)), rng.normal(0, 1, (6, 2)), rng.uniform(-3, 3, 6), np.zeros(6))
+    control = rng.normal(0, 2, (6, 2))
+    limits = BodyLimits("double_integrator", 0.1, 1.0, 3.0, 0.3, 0.6, 0.05)
+    monkeypatch.setattr(np, "flatnonzero", lambda *a: pytest.fail("the headings were indexed"))
+    moved = integrate(state, control, limits, np.ones(6, dtype=bool))
+    assert (np.hypot(moved.vel[:, 0], moved.vel[:, 1]) > 1e-9).all()
+    assert same_bits(moved.theta, np.arctan2(moved.vel[:, 1], moved.vel[:, 0]))

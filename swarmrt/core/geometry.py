@@ -294,11 +294,12 @@ class Obstacles:
         cell = max(reach, self._cell_floor)
         return kept(self._grids, cell, lambda: CellLists(self._boxes, cell))
 
-    def _in_free_cells(self, points, max_range: float) -> bool:
-        """Whether every point lies in a cell of `_free_cells(max_range)`: then _surface_within's
-        exact test finds nothing near either, so its answer is known without it."""
+    def _free_points(self, points, max_range: float) -> np.ndarray:
+        """(N,) whether each point lies in a cell of `_free_cells(max_range)`: then _surface_within's
+        exact test finds nothing near it either, so its answer is known without it."""
         edges_x, edges_y, free = self._free_cells(max_range)
-        return bool(free[np.searchsorted(edges_x, points[:, 0]), np.searchsorted(edges_y, points[:, 1])].all())
+        in_free: np.ndarray = free[np.searchsorted(edges_x, points[:, 0]), np.searchsorted(edges_y, points[:, 1])]
+        return in_free
 
     def _free_cells(self, max_range: float):
         """(x edges, y edges, free) of a table over the bounds, made once per max_range: cell
@@ -418,11 +419,28 @@ class Obstacles:
             reach *= 4.0
         return distance, surface
 
+    def clear_of(self, points, max_range: float) -> bool:
+        """True if every point is known to have no surface within max_range (surface_distance
+        would find all inf) from the table of free cells alone; False when unsure."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        return math.isfinite(max_range) and bool(self._free_points(points, max_range).all())
+
     def _surface_within(self, points, max_range: float):
-        """surface_distance looking only at the obstacles that can be within max_range."""
+        """surface_distance looking only at the obstacles that can be within max_range; the points
+        in free cells (nothing within max_range) are answered without the search."""
+        if math.isfinite(max_range):
+            free = self._free_points(points, max_range)
+            if free.any():
+                distance, surface = np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
+                if not free.all():
+                    rest = np.flatnonzero(~free)
+                    distance[rest], surface[rest] = self._surface_search(points[rest], max_range)
+                return distance, surface
+        return self._surface_search(points, max_range)
+
+    def _surface_search(self, points, max_range: float):
+        """_surface_within's search: each point's deepest circle, polygon and bounds wall."""
         dense = len(points) * (len(self.circles) + self._polygon_edges.size) <= _DENSE_SURFACE
-        if dense and math.isfinite(max_range) and self._in_free_cells(points, max_range):
-            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         if dense:  # the candidates as a matrix (None: all)
             candidate = self._grid(max_range).meets(points, max_range) if math.isfinite(max_range) else None
             nothing = candidate is not None and not candidate.any()
@@ -558,8 +576,9 @@ class Obstacles:
         the sparse path takes them); as (origin (K,), then (K, 1) each: dx, dy from the origin to
         the centre and the clearance dx² + dy² - radius²), or None if there are none."""
         origin, circle = meets[:, self._solid].nonzero()
-        circles = self._solid_discs[circle]
-        centres, radius, reach_sq = circles[:, :2], circles[:, 2], self._circle_reach_sq(max_range)[circle]
+        if len(origin):
+            circles = self._solid_discs[circle]
+            centres, radius, reach_sq = circles[:, :2], circles[:, 2], self._circle_reach_sq(max_range)[circle]
         if bodies is not None and len(bodies):
             if body_pairs is not None:
                 near, body = body_pairs

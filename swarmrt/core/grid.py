@@ -20,6 +20,7 @@ SLACK = 1e-6  # queries grow by this fraction of the grid's span: rounding never
 SMALL = 1 << 16  # up to this many query-item pairs, test them all at once: cheaper than cells
 FILED_PER_ITEM = 64  # a grid files at most this many cells per item on average (big boxes coarsen it)
 DENSE_PER_ITEM = 16  # up to this many cells per item, a table of every cell finds a query's cells
+_ALL_FOUR = np.frombuffer(bytes([1, 1, 1, 1]), dtype=np.uint32)[0]  # four True bools read as one word
 FEW_PAIRS = 128  # up to this many query-item pairs, `meets` tests all four sides in one comparison
 
 
@@ -68,10 +69,10 @@ class CellLists:
 
     @functools.cached_property
     def _corners(self) -> np.ndarray:
-        """(4, 1, M) xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the
+        """(M, 4) xmin, ymin, -xmax, -ymax: a box meets a query box when all four are <= the
         query's xmax, ymax, -xmin, -ymin (negation is exact: the floats compare as `_meets`'s).
         Made on first use: only few pairs are tested so, and grids of points are made every tick."""
-        return np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1).T[:, None, :].copy()
+        return np.concatenate([self.boxes[:, :2], -self.boxes[:, 2:]], axis=1)
 
     @staticmethod
     def of_points(points, cell: float) -> CellLists:
@@ -161,7 +162,10 @@ class CellLists:
             grown_reach = grown_reach.reshape(-1, 1)
         # Each query box as xmax, ymax, -xmin, -ymin: -(p - reach) is reach - p to the bit.
         query = np.concatenate([points + grown_reach, grown_reach - points], axis=1)
-        meets: np.ndarray = np.logical_and.reduce(self._corners <= query.T[:, :, None], axis=0)
+        # The four comparisons of a pair are four adjacent bools (bytes 0 or 1): all hold
+        # when, read as one 32-bit word, they are all ones, whatever the byte order.
+        sides = self._corners <= query[:, None, :]  # (N, M, 4), C order
+        meets: np.ndarray = sides.view(np.uint32)[..., 0] == _ALL_FOUR
         return meets
 
     def _query_boxes(self, points: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:

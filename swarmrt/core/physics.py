@@ -101,6 +101,8 @@ def _double_integrator(state: BodyState, control, limits: BodyLimits, m: slice |
         pos, vel = state.pos.copy(), state.vel.copy()
         pos[m], vel[m] = moved, new_vel
         idx = np.flatnonzero(m)[fast]
+    elif fast.all():  # every body heads along its velocity
+        return BodyState(moved, new_vel, np.arctan2(new_vel[:, 1], new_vel[:, 0]), state.speed.copy())
     else:
         pos, vel, idx = moved, new_vel, np.flatnonzero(fast)
     theta = state.theta.copy()
@@ -173,6 +175,8 @@ class Neighbours:
         """The pairs (i < j if `lower`) closer than `distance` (or at it, if `inclusive`)."""
         if not distance <= self.reach:
             raise ValueError(f"neighbours within {self.reach} cannot answer for {distance}")
+        if inclusive and distance == self.reach and not lower:  # every pair passes the test that found it
+            return self.i, self.j
         d2 = self.d2
         keep = np.flatnonzero(d2 <= distance * distance if inclusive else d2 < distance * distance)
         i, j = self.i[keep], self.j[keep]
@@ -217,6 +221,8 @@ def resolve_contacts(
             approach = np.minimum(closing, 0.0) * 0.5
             np.add.at(vel, i, -normal * approach[:, None])
             np.add.at(vel, j, normal * approach[:, None])
+        elif obstacles.clear_of(pos, radius):  # no body near another nor an obstacle: nothing moves
+            break
         dist, closest = obstacles.surface_distance(pos, radius)
         hit = (dist < radius - CONTACT_SLOP).nonzero()[0]
         if hit.size:
