@@ -240,3 +240,16 @@ def test_a_swarm_all_moving_fast_takes_its_headings_from_the_velocities(monkeypa
     moved = integrate(state, control, limits, np.ones(6, dtype=bool))
     assert (np.hypot(moved.vel[:, 0], moved.vel[:, 1]) > 1e-9).all()
     assert same_bits(moved.theta, np.arctan2(moved.vel[:, 1], moved.vel[:, 0]))
+
+
+def test_a_fifty_agent_ring_cast_with_its_body_pairs_takes_the_matrices_and_their_floats(monkeypatch):
+    """The dense cast's size is its matrices' (origins x segments and circles, the body pairs
+    given), not rays x candidates: 50 agents of a corridor take it, with the sparse path's floats."""
+    model = WorldModel(load_world(WORLDS / "corridor.toml", agents=50))
+    pos, pairs = model.state.pos, model.neighbours().within(model.body_reach, inclusive=True)
+    angles = model.state.theta[:, None] + ring_bearings(8)
+    with broad_phase(0):
+        sparse = model.obstacles.cast_rays(pos, angles, 1.5, pos, 0.15, np.arange(50), pairs)
+    monkeypatch.setattr(geometry.Obstacles, "_cast_sparse", lambda *a: pytest.fail("cast through the grid"))
+    dense = model.obstacles.cast_rays(pos, angles, 1.5, pos, 0.15, np.arange(50), pairs)
+    assert np.isfinite(dense).any() and same_bits(dense, sparse)

@@ -36,7 +36,7 @@ def kept(table: dict, key, make):
 
 
 _INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # each bounds wall's (left, bottom, right, top) inward direction
-_DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
+_DENSE_PAIRS = 8192  # up to this many (origin, candidate) pairs, a ray cast finds its candidates as matrices
 _DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
 _ROUNDING = 1e-9  # free cells keep this much more clear (relative to the coordinates) than rounding needs
 
@@ -533,8 +533,11 @@ class Obstacles:
         uy = np.sin(angles)
         if bodies is not None:
             bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
-        candidates = len(self._segments) + len(self.circles) + (0 if bodies is None else len(bodies))
-        if ux.size * candidates <= _DENSE_PAIRS:
+        # The matrices' cells: every segment and circle, and the bodies when no pairs are given.
+        candidates = len(self._segments) + len(self.circles)
+        if bodies is not None and body_pairs is None:
+            candidates += len(bodies)
+        if len(origins) * candidates <= _DENSE_PAIRS:
             nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
         else:
             nearest = self._cast_sparse(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
