@@ -227,6 +227,8 @@ def test_neighbours_at_their_own_reach_are_all_of_them(n, reach, seed):
     assert i is near.i and j is near.j
     keep = near.d2 <= reach * reach
     assert keep.all()
+    none_i, none_j = near.within(0.0)  # no pair is nearer than 0: empty views, not gathered copies
+    assert none_i.base is not None and none_j.base is not None and len(none_i) == len(none_j) == 0
     lower_i, lower_j = near.within(reach, inclusive=True, lower=True)
     assert same_bits(lower_i, near.i[near.i < near.j]) and same_bits(lower_j, near.j[near.i < near.j])
 

@@ -199,7 +199,7 @@ class Obstacles:
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
     _solid_discs: np.ndarray = field(init=False, repr=False)  # (S, 3) those circles
     _circle_reaches: dict = field(init=False, repr=False)  # max_range -> (S,) rays.disc_reach_sq of them
-    _lane_cache: dict = field(init=False, repr=False)  # rays per origin -> arange of them
+    _ray_slots: dict = field(init=False, repr=False)  # a cast's (N, R) -> each ray's flat index
     _segment_rays: np.ndarray = field(init=False, repr=False)  # (S, 4) each segment's ax, ay, bx - ax, by - ay
     _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
     _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
@@ -252,7 +252,7 @@ class Obstacles:
             "_solid": solid,  # circles rays can hit
             "_solid_discs": self.circles[solid],
             "_circle_reaches": {},
-            "_lane_cache": {},
+            "_ray_slots": {},
             "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
             "_free_tables": {},
@@ -567,10 +567,8 @@ class Obstacles:
         nearest = np.full(ux.size, np.inf)
         if owners:
             owner, entry = (np.concatenate(a) if len(a) > 1 else a[0] for a in (owners, entries))
-            rays_per_origin = ux.shape[1]  # each entry's ray, in the flat (N * R) layout
-            np.minimum.at(
-                nearest, (owner[:, None] * rays_per_origin + self._lanes(rays_per_origin)).ravel(), entry.ravel()
-            )
+            slots = kept(self._ray_slots, ux.shape, lambda: np.arange(ux.size).reshape(ux.shape))
+            np.minimum.at(nearest, slots[owner].ravel(), entry.ravel())  # each entry's ray, flat
         return nearest.reshape(ux.shape) + 0.0  # a -0.0 minimum turns 0.0, as the sparse path's
 
     def _disc_pairs(self, origins, meets, max_range: float, bodies, body_radius: float, self_index, body_pairs):
@@ -608,13 +606,6 @@ class Obstacles:
             origin, offset, centre_sq = origin[keep], offset[keep], centre_sq[keep]
             radius = radius[keep] if isinstance(radius, np.ndarray) else radius
         return origin, offset[:, :1], offset[:, 1:], (centre_sq - radius * radius)[:, None]
-
-    def _lanes(self, rays: int) -> np.ndarray:
-        """0 .. rays - 1, made once: each origin's rays in a cast's flat layout."""
-        lanes = self._lane_cache.get(rays)
-        if lanes is None:
-            lanes = self._lane_cache[rays] = np.arange(rays)
-        return lanes
 
     def _circle_reach_sq(self, max_range: float) -> np.ndarray:
         """rays.disc_reach_sq of every solid circle for rays of max_range, made once per max_range."""

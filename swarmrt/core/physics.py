@@ -178,10 +178,12 @@ class Neighbours:
         if inclusive and distance == self.reach and not lower:  # every pair passes the test that found it
             return self.i, self.j
         d2 = self.d2
-        keep = np.flatnonzero(d2 <= distance * distance if inclusive else d2 < distance * distance)
+        keep = (d2 <= distance * distance if inclusive else d2 < distance * distance).nonzero()[0]
+        if not len(keep):  # no pair this near (most contact searches): no arrays to gather
+            return self.i[:0], self.j[:0]
         i, j = self.i[keep], self.j[keep]
-        if lower and len(keep):
-            below = np.flatnonzero(i < j)
+        if lower:
+            below = (i < j).nonzero()[0]
             i, j = i[below], j[below]
         return i, j
 
