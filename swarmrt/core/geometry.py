@@ -36,7 +36,7 @@ def kept(table: dict, key, make):
 
 
 _INWARD = np.array([1.0, 1.0, -1.0, -1.0])  # each bounds wall's (left, bottom, right, top) inward direction
-_DENSE_PAIRS = 8192  # up to this many (ray, candidate) pairs, a ray cast tests them all at once
+_DENSE_PAIRS = 8192  # up to this many (origin, candidate) pairs, a ray cast finds its candidates as matrices
 _DENSE_SURFACE = 2048  # up to this many (point, circle or edge) pairs, a surface query does
 _ROUNDING = 1e-9  # free cells keep this much more clear (relative to the coordinates) than rounding needs
 
@@ -199,7 +199,7 @@ class Obstacles:
     _solid: np.ndarray = field(init=False, repr=False)  # indices of the circles of radius > 0
     _solid_discs: np.ndarray = field(init=False, repr=False)  # (S, 3) those circles
     _circle_reaches: dict = field(init=False, repr=False)  # max_range -> (S,) rays.disc_reach_sq of them
-    _lane_cache: dict = field(init=False, repr=False)  # rays per origin -> arange of them
+    _ray_slots: dict = field(init=False, repr=False)  # a cast's (N, R) -> each ray's flat index
     _segment_rays: np.ndarray = field(init=False, repr=False)  # (S, 4) each segment's ax, ay, bx - ax, by - ay
     _edge_box: np.ndarray = field(init=False, repr=False)  # (E,) each polygon edge's box in _boxes
     _polygon_edges: np.ndarray = field(init=False, repr=False)  # (P, V) each polygon's edges, padded
@@ -252,7 +252,7 @@ class Obstacles:
             "_solid": solid,  # circles rays can hit
             "_solid_discs": self.circles[solid],
             "_circle_reaches": {},
-            "_lane_cache": {},
+            "_ray_slots": {},
             "_edge_box": len(self.circles) + self.edge_polygon,
             "_grids": {},
             "_free_tables": {},
@@ -294,11 +294,12 @@ class Obstacles:
         cell = max(reach, self._cell_floor)
         return kept(self._grids, cell, lambda: CellLists(self._boxes, cell))
 
-    def _in_free_cells(self, points, max_range: float) -> bool:
-        """Whether every point lies in a cell of `_free_cells(max_range)`: then _surface_within's
-        exact test finds nothing near either, so its answer is known without it."""
+    def _free_points(self, points, max_range: float) -> np.ndarray:
+        """(N,) whether each point lies in a cell of `_free_cells(max_range)`: then _surface_within's
+        exact test finds nothing near it either, so its answer is known without it."""
         edges_x, edges_y, free = self._free_cells(max_range)
-        return bool(free[np.searchsorted(edges_x, points[:, 0]), np.searchsorted(edges_y, points[:, 1])].all())
+        in_free: np.ndarray = free[np.searchsorted(edges_x, points[:, 0]), np.searchsorted(edges_y, points[:, 1])]
+        return in_free
 
     def _free_cells(self, max_range: float):
         """(x edges, y edges, free) of a table over the bounds, made once per max_range: cell
@@ -418,11 +419,28 @@ class Obstacles:
             reach *= 4.0
         return distance, surface
 
+    def clear_of(self, points, max_range: float) -> bool:
+        """True if every point is known to have no surface within max_range (surface_distance
+        would find all inf) from the table of free cells alone; False when unsure."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        return math.isfinite(max_range) and bool(self._free_points(points, max_range).all())
+
     def _surface_within(self, points, max_range: float):
-        """surface_distance looking only at the obstacles that can be within max_range."""
+        """surface_distance looking only at the obstacles that can be within max_range; the points
+        in free cells (nothing within max_range) are answered without the search."""
+        if math.isfinite(max_range):
+            free = self._free_points(points, max_range)
+            if free.any():
+                distance, surface = np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
+                if not free.all():
+                    rest = np.flatnonzero(~free)
+                    distance[rest], surface[rest] = self._surface_search(points[rest], max_range)
+                return distance, surface
+        return self._surface_search(points, max_range)
+
+    def _surface_search(self, points, max_range: float):
+        """_surface_within's search: each point's deepest circle, polygon and bounds wall."""
         dense = len(points) * (len(self.circles) + self._polygon_edges.size) <= _DENSE_SURFACE
-        if dense and math.isfinite(max_range) and self._in_free_cells(points, max_range):
-            return np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
         if dense:  # the candidates as a matrix (None: all)
             candidate = self._grid(max_range).meets(points, max_range) if math.isfinite(max_range) else None
             nothing = candidate is not None and not candidate.any()
@@ -515,8 +533,11 @@ class Obstacles:
         uy = np.sin(angles)
         if bodies is not None:
             bodies = np.asarray(bodies, dtype=float).reshape(-1, 2)
-        candidates = len(self._segments) + len(self.circles) + (0 if bodies is None else len(bodies))
-        if ux.size * candidates <= _DENSE_PAIRS:
+        # The matrices' cells: every segment and circle, and the bodies when no pairs are given.
+        candidates = len(self._segments) + len(self.circles)
+        if bodies is not None and body_pairs is None:
+            candidates += len(bodies)
+        if len(origins) * candidates <= _DENSE_PAIRS:
             nearest = self._cast_dense(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
         else:
             nearest = self._cast_sparse(origins, ux, uy, max_range, bodies, body_radius, self_index, body_pairs)
@@ -546,10 +567,8 @@ class Obstacles:
         nearest = np.full(ux.size, np.inf)
         if owners:
             owner, entry = (np.concatenate(a) if len(a) > 1 else a[0] for a in (owners, entries))
-            rays_per_origin = ux.shape[1]  # each entry's ray, in the flat (N * R) layout
-            np.minimum.at(
-                nearest, (owner[:, None] * rays_per_origin + self._lanes(rays_per_origin)).ravel(), entry.ravel()
-            )
+            slots = kept(self._ray_slots, ux.shape, lambda: np.arange(ux.size).reshape(ux.shape))
+            np.minimum.at(nearest, slots[owner].ravel(), entry.ravel())  # each entry's ray, flat
         return nearest.reshape(ux.shape) + 0.0  # a -0.0 minimum turns 0.0, as the sparse path's
 
     def _disc_pairs(self, origins, meets, max_range: float, bodies, body_radius: float, self_index, body_pairs):
@@ -558,8 +577,9 @@ class Obstacles:
         the sparse path takes them); as (origin (K,), then (K, 1) each: dx, dy from the origin to
         the centre and the clearance dx² + dy² - radius²), or None if there are none."""
         origin, circle = meets[:, self._solid].nonzero()
-        circles = self._solid_discs[circle]
-        centres, radius, reach_sq = circles[:, :2], circles[:, 2], self._circle_reach_sq(max_range)[circle]
+        if len(origin):
+            circles = self._solid_discs[circle]
+            centres, radius, reach_sq = circles[:, :2], circles[:, 2], self._circle_reach_sq(max_range)[circle]
         if bodies is not None and len(bodies):
             if body_pairs is not None:
                 near, body = body_pairs
@@ -586,13 +606,6 @@ class Obstacles:
             origin, offset, centre_sq = origin[keep], offset[keep], centre_sq[keep]
             radius = radius[keep] if isinstance(radius, np.ndarray) else radius
         return origin, offset[:, :1], offset[:, 1:], (centre_sq - radius * radius)[:, None]
-
-    def _lanes(self, rays: int) -> np.ndarray:
-        """0 .. rays - 1, made once: each origin's rays in a cast's flat layout."""
-        lanes = self._lane_cache.get(rays)
-        if lanes is None:
-            lanes = self._lane_cache[rays] = np.arange(rays)
-        return lanes
 
     def _circle_reach_sq(self, max_range: float) -> np.ndarray:
         """rays.disc_reach_sq of every solid circle for rays of max_range, made once per max_range."""
