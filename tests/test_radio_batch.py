@@ -27,6 +27,7 @@ from swarmrt.core.radio_batch import (
     judge_pairs,
     link_hashes,
     link_uniforms,
+    same_links,
 )
 from swarmrt.core.schema import CommsSection
 
@@ -237,3 +238,13 @@ def test_a_big_swarms_radios_keep_nothing_per_pair():
     finally:
         tracemalloc.stop()
     assert peak < 5_000_000, f"{peak / 1e6:.1f} MB"
+
+
+def test_links_are_the_same_only_with_the_same_entries():
+    """A small swarm's radios reuse the last links' entries for links of the same content;
+    links that differ in any entry or bound, or whose bytes mean other numbers, are not the same."""
+    a = RadioLinks(np.array([0, 1, 2]), np.array([1, 0]))
+    assert same_links(a, RadioLinks(a.starts.copy(), a.ids.copy()))
+    assert not same_links(a, RadioLinks(np.array([0, 2, 2]), np.array([1, 0])))
+    assert not same_links(a, RadioLinks(a.starts, np.array([1, 1])))
+    assert not same_links(a, RadioLinks(a.starts, np.array([1, 0, 0, 0], dtype=np.int32)))  # the same bytes

@@ -112,6 +112,7 @@ class Onboard:
             else Radio(cfg.comms, agent_id, cfg.world.seed, cfg.world.dt, cfg.agents.count, self.period)
         )
         self.ir_range = cfg.sensors.range if cfg.sensors.model == "ir_ring" else None
+        self.ray_reach = None if self.ir_range is None else self.body.radius + self.ir_range  # a free ray's
         self.timeout_ticks = max(self.period, round(NEIGHBOUR_TIMEOUT / cfg.world.dt))
         self.received_at: dict[int, int] = {}  # the tick each neighbour's last broadcast arrived
         self.sweep_at = 0  # no neighbour is forgotten before this tick (the oldest arrival + the timeout, or less)
@@ -311,16 +312,22 @@ class Onboard:
         radius, x, y, theta = self.body.radius, sense.x, sense.y, sense.theta
         cos, sin, inf = math.cos, math.sin, math.inf
         ranges, bearings = sense.ranges, sense.bearings
-        if self.ir_range is None:
+        free = self.ray_reach
+        if free is None:
             hits = [(theta + b, r + radius) for r, b in zip(ranges, bearings) if r != inf]
             return tuple([(x + d * cos(a), y + d * sin(a)) for a, d in hits]), ()
-        free = radius + self.ir_range
         if ranges.count(inf) == len(ranges):  # no return (most ticks of most agents): every ray free
             return (), tuple([(theta + b, free, False) for b in bearings])
-        rays = tuple(
-            [(theta + b, free, False) if r == inf else (theta + b, r + radius, True) for r, b in zip(ranges, bearings)]
-        )
-        return tuple([(x + d * cos(a), y + d * sin(a)) for a, d, hit in rays if hit]), rays
+        rays, points = [], []  # one pass: both from each ray
+        for r, b in zip(ranges, bearings):
+            a = theta + b
+            if r == inf:
+                rays.append((a, free, False))
+            else:
+                d = r + radius
+                rays.append((a, d, True))
+                points.append((x + d * cos(a), y + d * sin(a)))
+        return tuple(points), tuple(rays)
 
     def counters(self) -> dict:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""

@@ -173,8 +173,9 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
             else:
                 draws = uniforms(seq_hashes(_at(live, _links(seed, pairs)), q, _LOSS))
             lost = draws < p
-        if np.count_nonzero(lost):
-            live = (~lost).nonzero()[0] if live is None else live[~lost]
+        heard = (~lost).nonzero()[0]
+        if len(heard) < len(lost):
+            live = heard if live is None else live[heard]
     lo, hi = _delay_window(comms.latency, comms.jitter, dt)
     due = pairs.ticks + lo if isinstance(pairs.ticks, int) else _at(live, pairs.ticks) + lo
     if hi != lo:
@@ -286,11 +287,11 @@ class Offer:
     by_id: bool = field(init=False)  # the senders are 0, 1, 2, ...: the arrays are by id too
 
     def __post_init__(self) -> None:
-        k = len(self.by_sender)
-        self.senders = np.fromiter(self.by_sender, dtype=np.int64, count=k)
+        k, senders = len(self.by_sender), list(self.by_sender)
+        self.senders = np.array(senders, dtype=np.int64)
         self.msgs = np.fromiter(self.by_sender.values(), dtype=object, count=k)
-        self.seqs = np.fromiter((m.seq for m in self.by_sender.values()), dtype=np.int64, count=k)
-        self.by_id = list(self.by_sender) == list(range(k))
+        self.seqs = np.array([m.seq for m in self.by_sender.values()], dtype=np.int64)
+        self.by_id = senders == list(range(k))
 
 
 @dataclass(slots=True)
@@ -308,6 +309,16 @@ class _Stepped:
         x, y = np.full(n, np.nan), np.full(n, np.nan)
         x[self.ids], y[self.ids] = self.xs, self.ys
         return x, y
+
+
+def same_links(a: RadioLinks, b: RadioLinks) -> bool:
+    """Whether two links lists hold the same entries (their bytes compared: cheaper than a numpy call)."""
+    return (
+        a.starts.dtype == b.starts.dtype
+        and a.ids.dtype == b.ids.dtype
+        and a.ids.tobytes() == b.ids.tobytes()
+        and a.starts.tobytes() == b.starts.tobytes()
+    )
 
 
 @dataclass(slots=True)
@@ -360,22 +371,30 @@ class Radios:
 
     def sent(self, offer: Offer) -> None:
         """`Radio.sent` for each sender of `offer`, who broadcast at its tick."""
-        before, last = self.sent_ticks
-        before[offer.senders] = last[offer.senders]
-        last[offer.senders] = offer.tick
+        ticks, senders = self.sent_ticks, offer.senders
+        if offer.by_id and len(senders) == self.n:  # every agent: whole rows, not by index
+            ticks[0] = ticks[1]
+            ticks[1] = offer.tick
+        else:
+            ticks[0, senders] = ticks[1, senders]
+            ticks[1, senders] = offer.tick
 
     @property
     def in_flight(self) -> int:
         return sum(map(len, self.held))
 
     def _entries(self, links: RadioLinks) -> _Entries:
-        """`links`' entries (kept for the links last asked about: links never change once made)."""
-        if self._entries_of is None or self._entries_of.links is not links:
+        """`links`' entries (kept for the links last asked about: links never change once made,
+        and a small swarm's are often the same as the last tick's, kept then too)."""
+        kept = self._entries_of
+        if kept is not None and kept.links is not links and self.table is not None and same_links(kept.links, links):
+            kept.links = links
+        if kept is None or kept.links is not links:
             counts = links.starts[1:] - links.starts[:-1]
             receivers = self._edges[:-1].repeat(counts)
             unheard = np.maximum(0, self.n - 1 - counts)
-            self._entries_of = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
-        return self._entries_of
+            self._entries_of = kept = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
+        return kept
 
     def _link_keys(self, receivers: np.ndarray, senders: np.ndarray, codes: np.ndarray) -> np.ndarray:
         """The `link_keys` of the links `codes` (receiver * n + sender)."""
@@ -417,7 +436,7 @@ class Radios:
             sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
             if not now.everyone:
                 sent &= now.stepped
-            self.counters.dropped["range"] += int(self._entries(links).unheard[sent].sum())
+            self.counters.dropped["range"] += int(self._entries(links).unheard @ sent)
         for offer in offers:
             self._offer(comms, tick, offer, now, links)
         self.steps[tick] = now

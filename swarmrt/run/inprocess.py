@@ -62,6 +62,7 @@ class InprocessRun:
         self.on_truth: typing.Callable[[Truth], None] = lambda t: None
         self.on_event: typing.Callable[[Event], None] = lambda e: None
         self.senses: list[Sense] = []
+        self.sensing: list[Onboard] = []  # the brain of each sense
         self.knowledge: list[Knowledge] = []
         self.sent: list[Nbr] = []  # this tick's broadcasts
         self.previous: list[Nbr] = []  # the last tick's
@@ -174,9 +175,11 @@ class InprocessRun:
         if self.medium is None:
             hear_in_range(brains, senses, self.previous)
         t1 = time.perf_counter()
-        self.sent = [msg for msg in (brains[s.id].broadcast(s) for s in senses) if msg is not None]
+        # The brain of each sense: every brain, in id order, while every agent lives.
+        self.sensing = sensing = brains if len(senses) == len(brains) else [brains[s.id] for s in senses]
+        self.sent = [msg for msg in map(Onboard.broadcast, sensing, senses) if msg is not None]
         self.senses = senses
-        self.knowledge = [brains[s.id].know(s) for s in senses]
+        self.knowledge = list(map(Onboard.know, sensing, senses))
         spent.radio += t1 - t0
         spent.agents += time.perf_counter() - t1
         return self.knowledge
@@ -185,12 +188,13 @@ class InprocessRun:
         """The second half: every agent's command (its program's, unless `given` has one
         for it; the agents of one law decided together), the leader's reading of their
         reports in id order, the world's step."""
-        world, brains, spent = self.world, self.brains, self.spent
+        world, spent = self.world, self.spent
         t0 = time.perf_counter()
         commands = decide_by_law(self.laws, self.knowledge, given)
-        for sense, knowledge in zip(self.senses, self.knowledge):
-            cmd, note = brains[sense.id].act(knowledge, commands[sense.id])
-            self.report(sense, note)
+        for brain, sense, knowledge in zip(self.sensing, self.senses, self.knowledge):
+            cmd, note = brain.act(knowledge, commands[sense.id])
+            if note:
+                self.report(sense, note)
             world.command(cmd)
         spent.agents += time.perf_counter() - t0
         self.carry_and_step(spent)
