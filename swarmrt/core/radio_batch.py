@@ -331,6 +331,13 @@ class _Entries:
     senders: np.ndarray
     codes: np.ndarray
     unheard: np.ndarray
+    keys: np.ndarray | None = None  # the entries' `link_keys`, once looked up
+
+    def table_keys(self, table: np.ndarray) -> np.ndarray:
+        """The entries' `link_keys` from a run's table of them (looked up once for these links)."""
+        if self.keys is None:
+            self.keys = table[self.codes]
+        return self.keys
 
 
 class Radios:
@@ -472,7 +479,7 @@ class Radios:
             msg_of[senders], seq_of[senders] = offer.msgs, offer.seqs
         pairs = Pairs(snd, rec, seq_of[snd], t)
         if self.table is not None:
-            pairs.links = self.table[codes]
+            pairs.links = heard.table_keys(self.table) if codes is heard.codes else self.table[codes]
         else:
             pairs.keys = self.keys[snd]
         if math.isfinite(comms.bandwidth):
@@ -505,24 +512,23 @@ class Radios:
                 if w:
                     self.ge[k] = (q, bad)
         kept, dues = verdicts.kept, verdicts.kept_dues
+        cols = np.empty((5, len(rec)), dtype=np.int64)
+        cols[0], cols[2], cols[3], cols[4] = rec, snd, pairs.seqs, t
         if kept is not None:
             refused = 0 if verdicts.refused is None else int(np.count_nonzero(verdicts.refused))
             c.dropped["bandwidth"] += refused
             c.dropped["loss"] += len(rec) - len(kept) - refused
             if not len(kept):
                 return
-            rec, snd, seqs = rec[kept], snd[kept], pairs.seqs[kept]
-        else:
-            seqs = pairs.seqs
-        cols = np.empty((5, len(rec)), dtype=np.int64)
-        cols[0], cols[2], cols[3], cols[4] = rec, snd, seqs, t
+            cols = cols.take(kept, axis=1)  # the kept pairs' columns at once
+        held = cols.shape[1]
         if isinstance(dues, int):  # the same for all
             due = max(dues, tick)
             cols[1] = due
-            self.held.append(Held(cols, msg_of[snd], due, due, True, t * len(rec)))
+            self.held.append(Held(cols, msg_of[cols[2]], due, due, True, t * held))
         else:
             cols[1] = np.maximum(dues, tick)
-            self.held.append(Held.of(cols, msg_of[snd], True))
+            self.held.append(Held.of(cols, msg_of[cols[2]], True))
 
     def _due(self, comms: CommsSection, tick: int, now: _Stepped) -> tuple[list[Nbr], list[int]]:
         """`Radio.due` of every stepping receiver: capacity applied, by receiver then (id, seq)."""
