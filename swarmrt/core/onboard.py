@@ -125,8 +125,8 @@ class Onboard:
         self.seq = 0
         self.nbr_sent = 0
         self.heard: dict[int, list[Nbr]] = defaultdict(list)  # by the sender's tick
+        # By id: a record replaced keeps its place, one forgotten leaves the others', one new sorts them.
         self.neighbours: dict[int, Neighbour] = {}
-        self.order: tuple[int, ...] = ()  # the ids of `neighbours`, sorted (kept while no id comes or goes)
         self.known: tuple[Neighbour, ...] = ()  # their records in that order (kept while none changes)
         # What the goal in force means for this agent, worked out when the goal changes:
         # (goal, its point, leader, mission kind, goal radius, slot).
@@ -220,8 +220,8 @@ class Onboard:
             self.sweep_at = min(received_at.values(), default=tick) + timeout
         if changed:
             if came_or_went:
-                self.order = tuple(sorted(neighbours))
-            self.known = tuple(map(neighbours.__getitem__, self.order))
+                self.neighbours = neighbours = dict(sorted(neighbours.items()))
+            self.known = tuple(neighbours.values())
         self.last_tick = tick
         if self.upcoming:
             self.activate(tick)

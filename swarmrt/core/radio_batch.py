@@ -331,6 +331,7 @@ class _Entries:
     senders: np.ndarray
     codes: np.ndarray
     unheard: np.ndarray
+    unheard_total: int  # summed
     keys: np.ndarray | None = None  # the entries' `link_keys`, once looked up
 
     def table_keys(self, table: np.ndarray) -> np.ndarray:
@@ -365,6 +366,7 @@ class Radios:
         )
         self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
+        self.all_sent: int | None = None  # the tick of every agent's last broadcast, if it is one tick
         self.steps: dict[int, _Stepped] = {}
         self.ge: dict[int, tuple[int, bool]] = {}  # receiver * n + sender -> (seq, bad) memo of the chain
         self._ids = list(range(n))
@@ -382,9 +384,11 @@ class Radios:
         if offer.by_id and len(senders) == self.n:  # every agent: whole rows, not by index
             ticks[0] = ticks[1]
             ticks[1] = offer.tick
+            self.all_sent = offer.tick
         else:
             ticks[0, senders] = ticks[1, senders]
             ticks[1, senders] = offer.tick
+            self.all_sent = None
 
     @property
     def in_flight(self) -> int:
@@ -400,7 +404,8 @@ class Radios:
             counts = links.starts[1:] - links.starts[:-1]
             receivers = self._edges[:-1].repeat(counts)
             unheard = np.maximum(0, self.n - 1 - counts)
-            self._entries_of = kept = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
+            codes = receivers * self.n + links.ids
+            self._entries_of = kept = _Entries(links, receivers, links.ids, codes, unheard, int(unheard.sum()))
         return kept
 
     def _link_keys(self, receivers: np.ndarray, senders: np.ndarray, codes: np.ndarray) -> np.ndarray:
@@ -440,10 +445,13 @@ class Radios:
             stepping[ids] = True
             now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
         if tick >= 1:  # `Radio._arrive`: a receiver that broadcast at tick - 1 counts who it missed
-            sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
-            if not now.everyone:
-                sent &= now.stepped
-            self.counters.dropped["range"] += int(self._entries(links).unheard @ sent)
+            if now.everyone and self.all_sent == tick - 1:  # every receiver did (a small swarm's usual tick)
+                self.counters.dropped["range"] += self._entries(links).unheard_total
+            else:
+                sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
+                if not now.everyone:
+                    sent &= now.stepped
+                self.counters.dropped["range"] += int(self._entries(links).unheard @ sent)
         for offer in offers:
             self._offer(comms, tick, offer, now, links)
         self.steps[tick] = now
