@@ -48,6 +48,14 @@ _GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operand
 _STREAMS = {k: np.array(k, dtype=np.uint64) for k in (_LOSS, _GE_START, _GE_STEP, _DELAY, _CAPACITY)}
 
 
+@functools.lru_cache(maxsize=4)
+def _first_ids(k: int) -> np.ndarray:
+    """0, 1, ..., k - 1 as int64, read-only: the senders of an offer from every agent, every tick."""
+    ids = np.arange(k, dtype=np.int64)
+    ids.setflags(write=False)
+    return ids
+
+
 def _mix_many(x: np.ndarray) -> np.ndarray:
     """`channel._mix` on a uint64 array (wrapping arithmetic)."""
     x = x + _GOLDEN
@@ -288,10 +296,10 @@ class Offer:
 
     def __post_init__(self) -> None:
         k, senders = len(self.by_sender), list(self.by_sender)
-        self.senders = np.array(senders, dtype=np.int64)
+        self.by_id = senders == list(range(k))
+        self.senders = _first_ids(k) if self.by_id else np.array(senders, dtype=np.int64)
         self.msgs = np.fromiter(self.by_sender.values(), dtype=object, count=k)
         self.seqs = np.array([m.seq for m in self.by_sender.values()], dtype=np.int64)
-        self.by_id = senders == list(range(k))
 
 
 @dataclass(slots=True)
