@@ -112,6 +112,7 @@ class Onboard:
             else Radio(cfg.comms, agent_id, cfg.world.seed, cfg.world.dt, cfg.agents.count, self.period)
         )
         self.ir_range = cfg.sensors.range if cfg.sensors.model == "ir_ring" else None
+        self.ray_reach = None if self.ir_range is None else self.body.radius + self.ir_range  # a free ray's
         self.timeout_ticks = max(self.period, round(NEIGHBOUR_TIMEOUT / cfg.world.dt))
         self.received_at: dict[int, int] = {}  # the tick each neighbour's last broadcast arrived
         self.sweep_at = 0  # no neighbour is forgotten before this tick (the oldest arrival + the timeout, or less)
@@ -124,8 +125,8 @@ class Onboard:
         self.seq = 0
         self.nbr_sent = 0
         self.heard: dict[int, list[Nbr]] = defaultdict(list)  # by the sender's tick
+        # By id: a record replaced keeps its place, one forgotten leaves the others', one new sorts them.
         self.neighbours: dict[int, Neighbour] = {}
-        self.order: tuple[int, ...] = ()  # the ids of `neighbours`, sorted (kept while no id comes or goes)
         self.known: tuple[Neighbour, ...] = ()  # their records in that order (kept while none changes)
         # What the goal in force means for this agent, worked out when the goal changes:
         # (goal, its point, leader, mission kind, goal radius, slot).
@@ -219,8 +220,8 @@ class Onboard:
             self.sweep_at = min(received_at.values(), default=tick) + timeout
         if changed:
             if came_or_went:
-                self.order = tuple(sorted(neighbours))
-            self.known = tuple(map(neighbours.__getitem__, self.order))
+                self.neighbours = neighbours = dict(sorted(neighbours.items()))
+            self.known = tuple(neighbours.values())
         self.last_tick = tick
         if self.upcoming:
             self.activate(tick)
@@ -311,16 +312,22 @@ class Onboard:
         radius, x, y, theta = self.body.radius, sense.x, sense.y, sense.theta
         cos, sin, inf = math.cos, math.sin, math.inf
         ranges, bearings = sense.ranges, sense.bearings
-        if self.ir_range is None:
+        free = self.ray_reach
+        if free is None:
             hits = [(theta + b, r + radius) for r, b in zip(ranges, bearings) if r != inf]
             return tuple([(x + d * cos(a), y + d * sin(a)) for a, d in hits]), ()
-        free = radius + self.ir_range
         if ranges.count(inf) == len(ranges):  # no return (most ticks of most agents): every ray free
             return (), tuple([(theta + b, free, False) for b in bearings])
-        rays = tuple(
-            [(theta + b, free, False) if r == inf else (theta + b, r + radius, True) for r, b in zip(ranges, bearings)]
-        )
-        return tuple([(x + d * cos(a), y + d * sin(a)) for a, d, hit in rays if hit]), rays
+        rays, points = [], []  # one pass: both from each ray
+        for r, b in zip(ranges, bearings):
+            a = theta + b
+            if r == inf:
+                rays.append((a, free, False))
+            else:
+                d = r + radius
+                rays.append((a, d, True))
+                points.append((x + d * cos(a), y + d * sin(a)))
+        return tuple(points), tuple(rays)
 
     def counters(self) -> dict:
         """What it sent, and with the direct transport what its radio did (the medium's radios are the world's)."""

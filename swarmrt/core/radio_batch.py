@@ -48,6 +48,14 @@ _GOLDEN, _MUL1, _MUL2, _S30, _S27, _S31, _S11 = (  # 0-d arrays: cheaper operand
 _STREAMS = {k: np.array(k, dtype=np.uint64) for k in (_LOSS, _GE_START, _GE_STEP, _DELAY, _CAPACITY)}
 
 
+@functools.lru_cache(maxsize=4)
+def _first_ids(k: int) -> np.ndarray:
+    """0, 1, ..., k - 1 as int64, read-only: the senders of an offer from every agent, every tick."""
+    ids = np.arange(k, dtype=np.int64)
+    ids.setflags(write=False)
+    return ids
+
+
 def _mix_many(x: np.ndarray) -> np.ndarray:
     """`channel._mix` on a uint64 array (wrapping arithmetic)."""
     x = x + _GOLDEN
@@ -173,8 +181,9 @@ def judge_pairs(comms: CommsSection, seed: int, dt: float, period: int, pairs: P
             else:
                 draws = uniforms(seq_hashes(_at(live, _links(seed, pairs)), q, _LOSS))
             lost = draws < p
-        if np.count_nonzero(lost):
-            live = (~lost).nonzero()[0] if live is None else live[~lost]
+        heard = (~lost).nonzero()[0]
+        if len(heard) < len(lost):
+            live = heard if live is None else live[heard]
     lo, hi = _delay_window(comms.latency, comms.jitter, dt)
     due = pairs.ticks + lo if isinstance(pairs.ticks, int) else _at(live, pairs.ticks) + lo
     if hi != lo:
@@ -286,11 +295,11 @@ class Offer:
     by_id: bool = field(init=False)  # the senders are 0, 1, 2, ...: the arrays are by id too
 
     def __post_init__(self) -> None:
-        k = len(self.by_sender)
-        self.senders = np.fromiter(self.by_sender, dtype=np.int64, count=k)
+        k, senders = len(self.by_sender), list(self.by_sender)
+        self.by_id = senders == list(range(k))
+        self.senders = _first_ids(k) if self.by_id else np.array(senders, dtype=np.int64)
         self.msgs = np.fromiter(self.by_sender.values(), dtype=object, count=k)
-        self.seqs = np.fromiter((m.seq for m in self.by_sender.values()), dtype=np.int64, count=k)
-        self.by_id = list(self.by_sender) == list(range(k))
+        self.seqs = np.array([m.seq for m in self.by_sender.values()], dtype=np.int64)
 
 
 @dataclass(slots=True)
@@ -310,6 +319,16 @@ class _Stepped:
         return x, y
 
 
+def same_links(a: RadioLinks, b: RadioLinks) -> bool:
+    """Whether two links lists hold the same entries (their bytes compared: cheaper than a numpy call)."""
+    return (
+        a.starts.dtype == b.starts.dtype
+        and a.ids.dtype == b.ids.dtype
+        and a.ids.tobytes() == b.ids.tobytes()
+        and a.starts.tobytes() == b.starts.tobytes()
+    )
+
+
 @dataclass(slots=True)
 class _Entries:
     """A links list's entries: its receivers and senders, the entries' link numbers
@@ -320,6 +339,14 @@ class _Entries:
     senders: np.ndarray
     codes: np.ndarray
     unheard: np.ndarray
+    unheard_total: int  # summed
+    keys: np.ndarray | None = None  # the entries' `link_keys`, once looked up
+
+    def table_keys(self, table: np.ndarray) -> np.ndarray:
+        """The entries' `link_keys` from a run's table of them (looked up once for these links)."""
+        if self.keys is None:
+            self.keys = table[self.codes]
+        return self.keys
 
 
 class Radios:
@@ -347,6 +374,7 @@ class Radios:
         )
         self.held: list[Held] = []
         self.sent_ticks = np.full((2, n), -1, dtype=np.int64)  # every agent's last two broadcast ticks
+        self.all_sent: int | None = None  # the tick of every agent's last broadcast, if it is one tick
         self.steps: dict[int, _Stepped] = {}
         self.ge: dict[int, tuple[int, bool]] = {}  # receiver * n + sender -> (seq, bad) memo of the chain
         self._ids = list(range(n))
@@ -360,22 +388,33 @@ class Radios:
 
     def sent(self, offer: Offer) -> None:
         """`Radio.sent` for each sender of `offer`, who broadcast at its tick."""
-        before, last = self.sent_ticks
-        before[offer.senders] = last[offer.senders]
-        last[offer.senders] = offer.tick
+        ticks, senders = self.sent_ticks, offer.senders
+        if offer.by_id and len(senders) == self.n:  # every agent: whole rows, not by index
+            ticks[0] = ticks[1]
+            ticks[1] = offer.tick
+            self.all_sent = offer.tick
+        else:
+            ticks[0, senders] = ticks[1, senders]
+            ticks[1, senders] = offer.tick
+            self.all_sent = None
 
     @property
     def in_flight(self) -> int:
         return sum(map(len, self.held))
 
     def _entries(self, links: RadioLinks) -> _Entries:
-        """`links`' entries (kept for the links last asked about: links never change once made)."""
-        if self._entries_of is None or self._entries_of.links is not links:
+        """`links`' entries (kept for the links last asked about: links never change once made,
+        and a small swarm's are often the same as the last tick's, kept then too)."""
+        kept = self._entries_of
+        if kept is not None and kept.links is not links and self.table is not None and same_links(kept.links, links):
+            kept.links = links
+        if kept is None or kept.links is not links:
             counts = links.starts[1:] - links.starts[:-1]
             receivers = self._edges[:-1].repeat(counts)
             unheard = np.maximum(0, self.n - 1 - counts)
-            self._entries_of = _Entries(links, receivers, links.ids, receivers * self.n + links.ids, unheard)
-        return self._entries_of
+            codes = receivers * self.n + links.ids
+            self._entries_of = kept = _Entries(links, receivers, links.ids, codes, unheard, int(unheard.sum()))
+        return kept
 
     def _link_keys(self, receivers: np.ndarray, senders: np.ndarray, codes: np.ndarray) -> np.ndarray:
         """The `link_keys` of the links `codes` (receiver * n + sender)."""
@@ -414,10 +453,13 @@ class Radios:
             stepping[ids] = True
             now = _Stepped(stepping, len(ids) == n and bool(stepping.all()), ids, xs, ys)
         if tick >= 1:  # `Radio._arrive`: a receiver that broadcast at tick - 1 counts who it missed
-            sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
-            if not now.everyone:
-                sent &= now.stepped
-            self.counters.dropped["range"] += int(self._entries(links).unheard[sent].sum())
+            if now.everyone and self.all_sent == tick - 1:  # every receiver did (a small swarm's usual tick)
+                self.counters.dropped["range"] += self._entries(links).unheard_total
+            else:
+                sent = (self.sent_ticks[0] == tick - 1) | (self.sent_ticks[1] == tick - 1)
+                if not now.everyone:
+                    sent &= now.stepped
+                self.counters.dropped["range"] += int(self._entries(links).unheard @ sent)
         for offer in offers:
             self._offer(comms, tick, offer, now, links)
         self.steps[tick] = now
@@ -453,7 +495,7 @@ class Radios:
             msg_of[senders], seq_of[senders] = offer.msgs, offer.seqs
         pairs = Pairs(snd, rec, seq_of[snd], t)
         if self.table is not None:
-            pairs.links = self.table[codes]
+            pairs.links = heard.table_keys(self.table) if codes is heard.codes else self.table[codes]
         else:
             pairs.keys = self.keys[snd]
         if math.isfinite(comms.bandwidth):
@@ -486,24 +528,23 @@ class Radios:
                 if w:
                     self.ge[k] = (q, bad)
         kept, dues = verdicts.kept, verdicts.kept_dues
+        cols = np.empty((5, len(rec)), dtype=np.int64)
+        cols[0], cols[2], cols[3], cols[4] = rec, snd, pairs.seqs, t
         if kept is not None:
             refused = 0 if verdicts.refused is None else int(np.count_nonzero(verdicts.refused))
             c.dropped["bandwidth"] += refused
             c.dropped["loss"] += len(rec) - len(kept) - refused
             if not len(kept):
                 return
-            rec, snd, seqs = rec[kept], snd[kept], pairs.seqs[kept]
-        else:
-            seqs = pairs.seqs
-        cols = np.empty((5, len(rec)), dtype=np.int64)
-        cols[0], cols[2], cols[3], cols[4] = rec, snd, seqs, t
+            cols = cols.take(kept, axis=1)  # the kept pairs' columns at once
+        held = cols.shape[1]
         if isinstance(dues, int):  # the same for all
             due = max(dues, tick)
             cols[1] = due
-            self.held.append(Held(cols, msg_of[snd], due, due, True, t * len(rec)))
+            self.held.append(Held(cols, msg_of[cols[2]], due, due, True, t * held))
         else:
             cols[1] = np.maximum(dues, tick)
-            self.held.append(Held.of(cols, msg_of[snd], True))
+            self.held.append(Held.of(cols, msg_of[cols[2]], True))
 
     def _due(self, comms: CommsSection, tick: int, now: _Stepped) -> tuple[list[Nbr], list[int]]:
         """`Radio.due` of every stepping receiver: capacity applied, by receiver then (id, seq)."""
