@@ -26,6 +26,7 @@ from swarmrt.run.experiment import (
     seeds_of,
     validate,
 )
+from swarmrt.run.sweep import RUN_PRELOAD, launch_in_child
 from swarmrt.run.sweep_tables import mean_ci
 from swarmrt.transport.process import PARENT_ENV
 
@@ -138,6 +139,40 @@ def test_the_loss_latency_launch_file_is_a_valid_sweep():
     assert "mission.kind=follow_leader" in exp.sets and exp.agents == 8
     assert exp.viz == "none" and exp.record is True and exp.until_reached is False
     assert exp.backend == "inprocess"  # the default: the same lockstep results as distributed, faster
+
+
+PRELOAD_CHECK = """
+import contextlib, importlib, io, sys
+from pathlib import Path
+from swarmrt.run.sweep import RUN_PRELOAD, launch_request
+for name in RUN_PRELOAD:
+    importlib.import_module(name)
+from swarmrt.run.experiment import load_experiment, plan_runs
+from swarmrt.run.launching import run_launch
+exp = load_experiment(Path(sys.argv[1]))
+exp.out = Path(sys.argv[2])
+exp.duration = 1.0
+request = launch_request(exp, plan_runs(exp)[-1])
+loaded = set(sys.modules)
+with contextlib.redirect_stdout(io.StringIO()):
+    run_launch(request)
+print(" ".join(sorted(set(sys.modules) - loaded)))
+"""
+
+
+def test_a_runs_modules_are_all_in_the_forkserver(tmp_path):
+    """A sweep's run imports nothing its forkserver has not loaded already: each import
+    would be paid again by every run (sweep.py's own was 18 ms of an 8-agent run's CPU)."""
+    assert launch_in_child.__module__ in RUN_PRELOAD  # a run's process starts by unpickling it
+    proc = subprocess.run(
+        [sys.executable, "-c", PRELOAD_CHECK, str(ROOT / "launch" / "loss_latency.toml"), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.split() == []
 
 
 def test_the_command_line_adds_to_an_experiment_file(tmp_path):

@@ -42,7 +42,9 @@ RUN_PRELOAD = [
     "zenoh",
     "swarmrt.cli.app",
     "swarmrt.run.launching",
+    "swarmrt.run.sweep",  # the run's own entry point, launch_in_child: 18 ms a run (its tables, plots, futures)
     "swarmrt.run.inprocess",
+    "swarmrt.tools.summary_table",  # every run prints its summary
     "swarmrt.tools.log_writer",
     "mcap.writer",  # imported by the LogWriter when a run opens its log, ~20 ms a run
     "agents.apf",
