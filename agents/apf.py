@@ -566,23 +566,9 @@ def escape_force(
 
 def total_force(gains: ControllerGains, k: Knowledge, body: Body | None = None) -> tuple[float, float]:
     """The potential-field force without escapes (what a fresh agent feels)."""
-    (fx, fy), _ = forces(gains, k, Memory(), body, *steer_goal(k), None)
-    return fx, fy
-
-
-def forces(
-    gains: ControllerGains,
-    k: Knowledge,
-    mem: Memory,
-    body: Body | None,
-    goal: tuple[float, float] | None,
-    slot: tuple[float, float] | None,
-    sight: Sight | None,
-) -> tuple[tuple[float, float], Memory]:
-    """Sum of every term, toward the goal and slot points `steer_goal` gives, with what
-    escape = "auto" sees (None otherwise); returns (force, memory)."""
-    escape, suspend, mem = escape_force(gains, body, k, goal, mem, sight)
-    return field_force(gains, body, k, goal, slot, escape, suspend), mem
+    goal, slot = steer_goal(k)
+    escape, suspend, _ = escape_force(gains, body, k, goal, Memory(), None)
+    return field_force(gains, body, k, goal, slot, escape, suspend)
 
 
 def field_force(
@@ -757,7 +743,7 @@ def control_batch(
         if guarded:
             limit = norm.copy()  # |u|: the force's where it was not clipped
             limit[over] = apf_batch.hypot(ux[over], uy[over])
-            for i in np.flatnonzero(apf_batch.breaks(gains, body, swarm, ux, uy, limit)).tolist():
+            for i in np.flatnonzero(apf_batch.breaks(budget, swarm, ux, uy, limit)).tolist():
                 u[i] = safety.solve(budget, knowledges[i], states[i].near, u[i])
     return [(Command(ui, s[1]), s[0]) for ui, s in zip(u, settled)]
 

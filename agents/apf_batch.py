@@ -19,8 +19,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents.interface import Body, Knowledge, Neighbour
-from agents.safety import EPS, barrier, budget_of, reaches
+from agents.interface import Knowledge, Neighbour
+from agents.safety import EPS, Budget, barrier, reaches
 
 if TYPE_CHECKING:  # the law's parameters: apf imports this module, so for the type only
     from agents.apf import Params as ControllerGains
@@ -149,14 +149,11 @@ def agent_force(gains: ControllerGains, s: Swarm) -> tuple[np.ndarray, np.ndarra
         return accumulate(on, k * dx, k * dy)
 
 
-def breaks(
-    gains: ControllerGains, body: Body, s: Swarm, ux: np.ndarray, uy: np.ndarray, limit: np.ndarray
-) -> np.ndarray:
+def breaks(budget: Budget, s: Swarm, ux: np.ndarray, uy: np.ndarray, limit: np.ndarray) -> np.ndarray:
     """[N]: whether a barrier breaks each agent's command (ux, uy), |u| = limit <= max_accel
     (math.hypot's): that some barrier of `safety.binding(budget, k, near, limit)` does.
     Whether any breaks it does not depend on the order they are tried in, so all are
     tried at once."""
-    budget = budget_of(gains, body)
     brake, rate, reach = budget.brake, budget.rate, budget.reach
     slack = limit / rate
     out = np.zeros(len(limit), dtype=bool)
@@ -178,7 +175,7 @@ def breaks(
         receding2, c0, c1, c2 = reaches(pair, pair_brake, rate, 2.0 * slack)  # half the share
         receding2 = receding2[:, None]
         nvx, nvy = s.rvx[s.index], s.rvy[s.index]
-        age = (s.tick[:, None] - s.rtick[s.index]) * body.dt
+        age = (s.tick[:, None] - s.rtick[s.index]) * budget.dt
         dx, dy = s.x[:, None] - (s.rx[s.index] + nvx * age), s.y[:, None] - (s.ry[s.index] + nvy * age)
         d2 = dx * dx + dy * dy
         wx, wy = s.vx[:, None] - nvx, s.vy[:, None] - nvy

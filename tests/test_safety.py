@@ -190,7 +190,8 @@ def test_no_barrier_beyond_its_reach_can_bind(margin, a, rate, limit, bearing, h
     closing = math.cos(bearing) * wx + math.sin(bearing) * wy < 0.0
     w = abs(wx) + abs(wy)
     far = c0 + w * (c1 + w * c2) if closing else math.sqrt(receding2)
-    assert far >= margin + ((w + slack) ** 2 + a * w / rate) / a if closing else far * far == receding2
+    if closing:  # the polynomial is not below its closed form (receding: the barrier below decides)
+        assert far >= margin + ((w + slack) ** 2 + a * w / rate) / a
     d = far * (1.0 + 1e-9)
     _, _, b = safety.barrier(d * math.cos(bearing), d * math.sin(bearing), wx, wy, margin, a, rate, 1.0)
     assert b <= -limit + 1e-9

@@ -118,10 +118,9 @@ def test_no_point_of_a_free_cell_has_a_surface_within_reach(world, max_range, se
 def test_a_swarm_in_free_cells_is_answered_without_the_search(monkeypatch):
     obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
     pos = np.array([[5.0, 5.0], [9.0, 5.0]])
-    assert obstacles.clear_of(pos, 0.2)
-    assert not obstacles.clear_of(np.vstack([pos, [[15.0, 13.9]]]), 0.2)  # by the circle
-    assert not obstacles.clear_of(np.vstack([pos, [[19.9, 5.0]]]), 0.2)  # by a wall
-    assert not obstacles.clear_of(np.vstack([pos, [[25.0, 5.0]]]), 0.2)  # out of the bounds
+    assert obstacles._free_points(pos, 0.2).all()
+    by = np.array([[15.0, 13.9], [19.9, 5.0], [25.0, 5.0]])  # by the circle, by a wall, out of the bounds
+    assert not obstacles._free_points(by, 0.2).any()
 
     def searched(*args):
         raise AssertionError("the broad phase was asked")
@@ -189,29 +188,33 @@ def test_surface_search_skips_exactly_the_points_in_free_cells(world, max_range)
 
     object.__setattr__(obstacles, "_surface_search", recorded)
     distance, closest = obstacles.surface_distance(pos, max_range)
-    if free.any() and free.all():
+    if len(pos) and free.all():
         assert searched == []
     else:
-        assert len(searched) == 1 and same_bits(searched[0], pos[~free] if free.any() else pos)
+        assert len(searched) == 1 and same_bits(searched[0], pos[~free])
     for n, p in enumerate(pos.tolist()):
         d, at = ref.surface_distance(obstacles, *p, max_range)
         assert same_bits(distance[n : n + 1], np.array([d]))
         assert same_bits(closest[n], np.array(at, dtype=float))
 
 
-def test_a_contact_search_with_no_pair_and_every_body_in_free_cells_asks_no_surface(monkeypatch):
+class Searched(Exception):
+    """The obstacles' surface search was asked."""
+
+
+def test_a_contact_search_with_no_pair_and_every_body_in_free_cells_searches_no_surface(monkeypatch):
     obstacles = geometry.Obstacles.build((0.0, 0.0, 20.0, 20.0), [(15.0, 15.0, 1.0)])
     state = BodyState(np.array([[5.0, 5.0], [9.0, 5.0]]), np.ones((2, 2)), np.zeros(2), np.zeros(2))
     near = Neighbours.of(state.pos, 1.0)
 
     def searched(*args):
-        raise AssertionError("the surface was asked")
+        raise Searched
 
-    monkeypatch.setattr(geometry.Obstacles, "surface_distance", searched)
+    monkeypatch.setattr(geometry.Obstacles, "_surface_search", searched)
     moved, pairs, touching = resolve_contacts(state, obstacles, 0.1, near=near)
     assert pairs == [] and touching == []
     assert same_bits(moved.pos, state.pos) and same_bits(moved.vel, state.vel)
-    with pytest.raises(AssertionError):  # a body by the circle is looked at
+    with pytest.raises(Searched):  # a body by the circle is looked at
         resolve_contacts(
             BodyState(np.array([[15.0, 13.95]]), np.ones((1, 2)), np.zeros(1), np.zeros(1)), obstacles, 0.1
         )

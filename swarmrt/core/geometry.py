@@ -419,24 +419,17 @@ class Obstacles:
             reach *= 4.0
         return distance, surface
 
-    def clear_of(self, points, max_range: float) -> bool:
-        """True if every point is known to have no surface within max_range (surface_distance
-        would find all inf) from the table of free cells alone; False when unsure."""
-        points = np.asarray(points, dtype=float).reshape(-1, 2)
-        return math.isfinite(max_range) and bool(self._free_points(points, max_range).all())
-
     def _surface_within(self, points, max_range: float):
         """surface_distance looking only at the obstacles that can be within max_range; the points
         in free cells (nothing within max_range) are answered without the search."""
-        if math.isfinite(max_range):
-            free = self._free_points(points, max_range)
-            if free.any():
-                distance, surface = np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
-                if not free.all():
-                    rest = np.flatnonzero(~free)
-                    distance[rest], surface[rest] = self._surface_search(points[rest], max_range)
-                return distance, surface
-        return self._surface_search(points, max_range)
+        free = self._free_points(points, max_range) if math.isfinite(max_range) else None
+        if free is None or not free.any():
+            return self._surface_search(points, max_range)
+        distance, surface = np.full(len(points), np.inf), np.full((len(points), 2), np.nan)
+        rest = (~free).nonzero()[0]
+        if len(rest):
+            distance[rest], surface[rest] = self._surface_search(points[rest], max_range)
+        return distance, surface
 
     def _surface_search(self, points, max_range: float):
         """_surface_within's search: each point's deepest circle, polygon and bounds wall."""

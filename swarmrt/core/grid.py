@@ -20,7 +20,7 @@ SLACK = 1e-6  # queries grow by this fraction of the grid's span: rounding never
 SMALL = 1 << 16  # up to this many query-item pairs, test them all at once: cheaper than cells
 FILED_PER_ITEM = 64  # a grid files at most this many cells per item on average (big boxes coarsen it)
 DENSE_PER_ITEM = 16  # up to this many cells per item, a table of every cell finds a query's cells
-_ALL_FOUR = np.frombuffer(bytes([1, 1, 1, 1]), dtype=np.uint32)[0]  # four True bools read as one word
+_ALL_FOUR = np.uint32(0x01010101)  # four True bools read as one word (in either byte order)
 FEW_PAIRS = 128  # up to this many query-item pairs, `meets` tests all four sides in one comparison
 
 

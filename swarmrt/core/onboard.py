@@ -188,14 +188,14 @@ class Onboard:
         tick = sense.tick
         neighbours, received_at = self.neighbours, self.received_at
         due = sense.nbr if self.radio is None else self.due(sense)
-        changed = came_or_went = False
+        changed = came = False
         if due:
             records = self.records.at(tick) if self.records is not None else None
             for msg in due:
                 sender = msg.id
                 known = neighbours.get(sender)
                 if known is None:
-                    came_or_went = True
+                    came = True
                 elif known.tick >= msg.tick:
                     continue  # jitter reordered it behind a newer broadcast from the same sender
                 record = records.get((sender, msg.seq)) if records is not None else None
@@ -215,11 +215,11 @@ class Onboard:
         if tick >= self.sweep_at:
             stale = tick - timeout
             for i in [i for i, at in received_at.items() if at <= stale]:
-                del neighbours[i], received_at[i]
-                changed = came_or_went = True
+                del neighbours[i], received_at[i]  # the others keep their order
+                changed = True
             self.sweep_at = min(received_at.values(), default=tick) + timeout
         if changed:
-            if came_or_went:
+            if came:
                 self.neighbours = neighbours = dict(sorted(neighbours.items()))
             self.known = tuple(neighbours.values())
         self.last_tick = tick

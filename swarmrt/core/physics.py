@@ -175,13 +175,14 @@ class Neighbours:
         """The pairs (i < j if `lower`) closer than `distance` (or at it, if `inclusive`)."""
         if not distance <= self.reach:
             raise ValueError(f"neighbours within {self.reach} cannot answer for {distance}")
-        if inclusive and distance == self.reach and not lower:  # every pair passes the test that found it
-            return self.i, self.j
-        d2 = self.d2
-        keep = (d2 <= distance * distance if inclusive else d2 < distance * distance).nonzero()[0]
-        if not len(keep):  # no pair this near (most contact searches): no arrays to gather
-            return self.i[:0], self.j[:0]
-        i, j = self.i[keep], self.j[keep]
+        if inclusive and distance == self.reach:  # every pair passes the test that found it
+            i, j = self.i, self.j
+        else:
+            d2 = self.d2
+            keep = (d2 <= distance * distance if inclusive else d2 < distance * distance).nonzero()[0]
+            if not len(keep):  # no pair this near (most contact searches): no arrays to gather
+                return self.i[:0], self.j[:0]
+            i, j = self.i[keep], self.j[keep]
         if lower:
             below = (i < j).nonzero()[0]
             i, j = i[below], j[below]
@@ -223,8 +224,6 @@ def resolve_contacts(
             approach = np.minimum(closing, 0.0) * 0.5
             np.add.at(vel, i, -normal * approach[:, None])
             np.add.at(vel, j, normal * approach[:, None])
-        elif obstacles.clear_of(pos, radius):  # no body near another nor an obstacle: nothing moves
-            break
         dist, closest = obstacles.surface_distance(pos, radius)
         hit = (dist < radius - CONTACT_SLOP).nonzero()[0]
         if hit.size:

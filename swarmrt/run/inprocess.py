@@ -193,8 +193,7 @@ class InprocessRun:
         commands = decide_by_law(self.laws, self.knowledge, given)
         for brain, sense, knowledge in zip(self.sensing, self.senses, self.knowledge):
             cmd, note = brain.act(knowledge, commands[sense.id])
-            if note:
-                self.report(sense, note)
+            self.report(sense, note)
             world.command(cmd)
         spent.agents += time.perf_counter() - t0
         self.carry_and_step(spent)
