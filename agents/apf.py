@@ -686,7 +686,7 @@ def command(
     the safety filter has the last word (`budget`: its numbers, `safety.budget_of`)."""
     if body.model == "unicycle":
         speed, phi = steer(gains, body, k, fx, fy)
-        return safety.filter_car(gains, body, k, near, speed, phi, CREEP * body.max_speed)
+        return safety.filter_car(budget, body, k, near, speed, phi, CREEP * body.max_speed)
     if body.model == "differential_drive":  # speed k_v |F| with the damping undone: a kinematic body
         ux, uy, k_v = fx + gains.k_damp * k.vx, fy + gains.k_damp * k.vy, 1.0 / max(gains.k_damp, 1e-9)
         return drive.command(body, k.theta, ux, uy, k_v, gains.k_steer)

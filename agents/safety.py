@@ -332,19 +332,18 @@ def closest_feasible(u: tuple[float, float], cs: list[Constraint], radius: float
 # --- the car -----------------------------------------------------------------------------------
 
 
-def speed_limits(gains: ControllerGains, body: Body, k: Knowledge, near: Near, steer: float) -> tuple[float, float]:
+def speed_limits(budget: Budget, body: Body, k: Knowledge, near: Near, steer: float) -> tuple[float, float]:
     """(lowest, highest) speed whose closing rate on every barrier stays within braking.
 
     The car commands its speed, so its barrier is h >= 0 itself: the closing rate toward a
     point may not exceed sqrt(2 A (d - D)) (half of the pair's for a heard neighbour). The
     world moves the car along its present heading this tick (x' = V cos th cos phi).
     """
-    brake = gains.safety_brake * body.max_accel
-    reach = body.radius + gains.safety_margin
+    brake, reach = budget.brake, budget.reach
     lo, hi = -body.max_speed, body.max_speed
     ex, ey = math.cos(k.theta) * math.cos(steer), math.sin(k.theta) * math.cos(steer)
     others = [(ox, oy, reach, 1.0) for ox, oy in sensed(k, near)]
-    others += [(x, y, reach + body.radius, 0.5) for x, y in centres_at(k.neighbours, k.tick, body.dt)]
+    others += [(x, y, budget.pair, 0.5) for x, y in centres_at(k.neighbours, k.tick, body.dt)]
     for ox, oy, margin, share in others:
         dx, dy = k.x - ox, k.y - oy
         d = math.hypot(dx, dy)
@@ -360,7 +359,7 @@ def speed_limits(gains: ControllerGains, body: Body, k: Knowledge, near: Near, s
 
 
 def filter_car(
-    gains: ControllerGains,
+    budget: Budget,
     body: Body,
     k: Knowledge,
     near: Near,
@@ -370,9 +369,9 @@ def filter_car(
 ) -> tuple[float, float]:
     """(speed, steer) within the barrier's speed interval; blocked ahead, the car backs up
     at `creep`, steering the other way so that it still turns toward where it wanted to go."""
-    if not active(gains, body):
+    if not budget.on:
         return speed, steer
-    lo, hi = speed_limits(gains, body, k, near, steer)
+    lo, hi = speed_limits(budget, body, k, near, steer)
     if lo <= speed <= hi:
         return speed, steer
     if lo > hi:

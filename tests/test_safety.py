@@ -220,16 +220,16 @@ def test_seed_point_masses_have_no_filter():
 
 def test_car_speed_is_held_within_braking_of_the_point_ahead():
     k = know(theta=0.0, points=[(0.75, 0.0)])
-    lo, hi = safety.speed_limits(G, CAR, k, {}, 0.0)
+    lo, hi = safety.speed_limits(safety.budget_of(G, CAR), CAR, k, {}, 0.0)
     assert hi == pytest.approx(math.sqrt(2.0 * 1.0 * (0.75 - 0.25)))
     assert lo == -CAR.max_speed  # nothing behind
-    speed, steer = safety.filter_car(G, CAR, k, {}, 1.0, 0.3, 0.1)
+    speed, steer = safety.filter_car(safety.budget_of(G, CAR), CAR, k, {}, 1.0, 0.3, 0.1)
     assert speed == pytest.approx(hi) and steer == 0.3
 
 
 def test_blocked_car_backs_up_turning_the_other_way():
     k = know(theta=0.0, points=[(0.24, 0.0)])  # a wall inside the margin, straight ahead
-    speed, steer = safety.filter_car(G, CAR, k, {}, 0.5, 0.6, 0.1)
+    speed, steer = safety.filter_car(safety.budget_of(G, CAR), CAR, k, {}, 0.5, 0.6, 0.1)
     assert speed == pytest.approx(-0.1) and steer == -0.6
 
 
